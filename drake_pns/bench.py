@@ -1,0 +1,73 @@
+"""Throughput benchmark (`pns bench env`): the vectorised training environment on all cores
+against one hydroelastic planar-pusher environment in one process, both driven by the same
+scripted poke-and-strike policy at 24 Hz (policy inference excluded from neither: it is a few
+numpy operations per batch)."""
+
+import time
+
+import numpy as np
+
+from drake_pns.config import EnvConfig, VecEnvConfig
+from drake_pns.envs.scripted import scripted_action
+
+
+def bench_vec_env(task, num_envs, num_workers, steps, seed=0):
+    import torch
+
+    from drake_pns.envs.vec_env import VecEnv
+
+    cfg = VecEnvConfig(env=EnvConfig(task=task), num_envs=num_envs, num_workers=num_workers, seed=seed)
+    with VecEnv(cfg) as env:
+        obs, extras = env.reset()
+        t = np.zeros(num_envs)
+        episodes = successes = contacts = 0
+        start = time.perf_counter()
+        for _ in range(steps):
+            a = scripted_action(task, obs.numpy().astype(float), extras["goal"].numpy(), t)
+            obs, _, dones, extras = env.step(torch.as_tensor(a))
+            d = dones.numpy()
+            t += 1.0 / 24.0
+            t[d] = 0.0
+            episodes += int(d.sum())
+            successes += int(extras["success"].sum())
+        elapsed = time.perf_counter() - start
+    return {"env_steps_per_s": num_envs * steps / elapsed, "episodes": episodes, "successes": successes,
+            "num_envs": num_envs, "num_workers": len(env.ranges)}
+
+
+def bench_single(task, fidelity, steps, seed=0):
+    from drake_pns.envs.drake_env import ManipulationEnv
+
+    env = ManipulationEnv(EnvConfig(task=task), fidelity=fidelity)
+    rng = np.random.default_rng(seed)
+    obs = env.reset(rng)
+    t = 0.0
+    episodes = 0
+    start = time.perf_counter()
+    for _ in range(steps):
+        a = scripted_action(task, obs[None], env.target[None], np.array([t]))[0]
+        r = env.step(a)
+        t += 1.0 / 24.0
+        obs = r.obs
+        if r.terminated or r.truncated:
+            episodes += 1
+            obs = env.reset(rng)
+            t = 0.0
+    elapsed = time.perf_counter() - start
+    return {"env_steps_per_s": steps / elapsed, "episodes": episodes, "time_step_s": env.sim.time_step}
+
+
+def bench_env(task="striking", num_envs=128, num_workers=0, steps=300, baseline_steps=240):
+    vec = bench_vec_env(task, num_envs, num_workers, steps)
+    base = bench_single(task, "hifi", baseline_steps)
+    return {
+        "task": task,
+        "env_steps_per_s": vec["env_steps_per_s"],
+        "baseline_env_steps_per_s": base["env_steps_per_s"],
+        "ratio": vec["env_steps_per_s"] / base["env_steps_per_s"],
+        "num_envs": vec["num_envs"],
+        "num_workers": vec["num_workers"],
+        "episodes": vec["episodes"],
+        "successes_scripted": vec["successes"],
+        "baseline_time_step_s": base["time_step_s"],
+    }

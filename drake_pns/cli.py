@@ -1,0 +1,109 @@
+"""The `pns` command line: a thin layer over the library."""
+
+import argparse
+import json
+import os
+import sys
+
+
+def _print_json(obj):
+    print(json.dumps(obj, default=float))
+
+
+def cmd_check_physics(args):
+    from drake_pns.scene.checks import check_physics
+
+    tasks = [args.task] if args.task else ["striking", "edge_pushing"]
+    result = check_physics(tasks=tasks, progress=lambda m: print(m, file=sys.stderr, flush=True))
+    if args.json:
+        _print_json(result)
+    else:
+        for key, scene in result["scenes"].items():
+            print(f"{key}: friction rel. error {scene['friction_max_rel_error']:.3f}, restitution abs. error "
+                  f"{scene['restitution_max_abs_error']:.3f}, max tilt {scene['max_tilt_deg']:.2f} deg, "
+                  f"CoM turn {scene['com_offset_turn_deg']:.1f} deg (centred {scene['com_centred_turn_deg']:.1f} deg), "
+                  f"e realisable {scene['restitution_range_realisable']}")
+        print("passed" if result["passed"] else "FAILED")
+    return 0 if result["passed"] else 1
+
+
+def cmd_calibrate(args):
+    from drake_pns.scene.restitution import calibrate_all
+
+    calibrate_all(progress=lambda m: print(m, file=sys.stderr, flush=True))
+    return 0
+
+
+def cmd_bench(args):
+    from drake_pns.bench import bench_env
+
+    result = bench_env(args.task, num_envs=args.num_envs, num_workers=args.workers, steps=args.steps)
+    if args.json:
+        _print_json(result)
+    else:
+        print(f"{result['env_steps_per_s']:.0f} env steps/s vectorised ({result['num_workers']} workers, "
+              f"{result['num_envs']} envs) vs {result['baseline_env_steps_per_s']:.0f} env steps/s hydroelastic "
+              f"baseline: ratio {result['ratio']:.1f}")
+    return 0
+
+
+def cmd_demo(args):
+    from drake_pns.demo import run_scripted_demo
+
+    summary = run_scripted_demo(task=args.task, seed=args.seed, headless=args.headless,
+                                html=args.html, diagram=args.diagram)
+    if args.json:
+        _print_json(summary)
+    return 0
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="pns", description="Poke and Strike on Drake")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    c = sub.add_parser("check-physics", help="measure what each physical property does in every scene")
+    c.add_argument("--task", choices=["striking", "edge_pushing"])
+    c.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    c.set_defaults(func=cmd_check_physics)
+
+    c = sub.add_parser("calibrate", help="re-measure the restitution calibration of every scene")
+    c.set_defaults(func=cmd_calibrate)
+
+    b = sub.add_parser("bench", help="benchmarks")
+    bsub = b.add_subparsers(dest="what", required=True)
+    e = bsub.add_parser("env", help="training-environment throughput")
+    e.add_argument("--task", default="striking", choices=["striking", "edge_pushing"])
+    e.add_argument("--num-envs", type=int, default=128)
+    e.add_argument("--workers", type=int, default=0, help="0 = one per core")
+    e.add_argument("--steps", type=int, default=300, help="control steps per environment")
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=cmd_bench)
+
+    d = sub.add_parser("demo", help="scene in meshcat with a scripted poke and strike")
+    d.add_argument("--task", default="striking", choices=["striking", "edge_pushing"])
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--headless", action="store_true", help="no meshcat server (for CI)")
+    d.add_argument("--html", help="write a standalone meshcat replay to this file")
+    d.add_argument("--diagram", help="write the diagram as SVG to this file")
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv=None):
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    args = build_parser().parse_args(argv)
+    from drake_pns.config import ConfigError
+    from drake_pns.properties import PropertyError
+    from drake_pns.scene.models import ModelFileError
+    from drake_pns.scene.restitution import CalibrationError
+
+    try:
+        return args.func(args)
+    except (ConfigError, PropertyError, ModelFileError, CalibrationError) as err:
+        print(f"pns: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,137 @@
+"""Typed configuration: stdlib dataclasses, loaded from YAML with unknown keys rejected.
+
+Configs are frozen: code that receives one never mutates it; `dataclasses.replace` makes a
+changed copy. `dump_config` writes the resolved config next to every run and checkpoint.
+"""
+
+from dataclasses import asdict, dataclass, fields, is_dataclass
+import typing
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A config file or override with an unknown key or a bad value."""
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """One training environment (Striking or Edge Pushing)."""
+
+    task: str = "striking"
+    """'striking' or 'edge_pushing'."""
+    randomize_initial_state: bool = False
+    """Perturb the object and pusher start so the task policy can start from scenes perturbed
+    by exploration."""
+    object_xy_noise: float = 0.03
+    """Half-width of the uniform perturbation of the object's start position [m]."""
+    object_yaw_range: float = 3.141592653589793
+    """Half-width of the uniform perturbation of the object's start yaw [rad]."""
+    pusher_xy_noise: float = 0.05
+    """Half-width of the uniform perturbation of the pusher's start position [m]."""
+    goal_conditioned: bool = False
+    """Sample the target from the task's target region instead of the fixed target."""
+    observation_noise: bool = True
+    """Add the paper's step-wise and episodic Gaussian observation noise."""
+    horizon_steps: int = 0
+    """Episode length in control steps; 0 uses the task's default (300)."""
+
+    def __post_init__(self):
+        if self.task not in ("striking", "edge_pushing"):
+            raise ConfigError(f"EnvConfig.task: unknown task {self.task!r}; use striking or edge_pushing")
+        for name in ("object_xy_noise", "object_yaw_range", "pusher_xy_noise"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"EnvConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.horizon_steps < 0:
+            raise ConfigError(f"EnvConfig.horizon_steps must be >= 0, got {self.horizon_steps}")
+
+
+@dataclass(frozen=True)
+class VecEnvConfig:
+    """The vectorised runner."""
+
+    env: EnvConfig = EnvConfig()
+    num_envs: int = 64
+    """Total environments across all workers."""
+    num_workers: int = 0
+    """Worker processes; 0 = one per CPU core."""
+    seed: int = 0
+    """The one seed all environment randomness flows from."""
+
+    def __post_init__(self):
+        if self.num_envs < 1:
+            raise ConfigError(f"VecEnvConfig.num_envs must be >= 1, got {self.num_envs}")
+        if self.num_workers < 0:
+            raise ConfigError(f"VecEnvConfig.num_workers must be >= 0, got {self.num_workers}")
+
+
+def from_dict(cls, data, path=""):
+    """Build dataclass `cls` from a mapping; unknown keys raise ConfigError naming them."""
+    if data is None:
+        return cls()
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path or cls.__name__}: expected a mapping, got {type(data).__name__}")
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ConfigError(
+            f"{path or cls.__name__}: unknown key {unknown[0]!r}; known keys: {', '.join(known)}"
+        )
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for key, value in data.items():
+        t = hints[key]
+        where = f"{path}.{key}" if path else f"{cls.__name__}.{key}"
+        if is_dataclass(t):
+            kwargs[key] = from_dict(t, value, where)
+        else:
+            kwargs[key] = _coerce(t, value, where)
+    return cls(**kwargs)
+
+
+def _coerce(t, value, where):
+    if t is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if t is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if t is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if t is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def load_config(cls, path=None, text=None):
+    """Load `cls` from a YAML file and/or YAML text (text overrides keys of the file)."""
+    data = {}
+    if path is not None:
+        with open(path) as f:
+            data = yaml.safe_load(f) or {}
+    if text:
+        data = _merge(data, yaml.safe_load(text) or {})
+    return from_dict(cls, data)
+
+
+def _merge(a, b):
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def dump_config(config, path):
+    """Write the resolved config as YAML (atomically)."""
+    import os
+
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        yaml.safe_dump(asdict(config), f, sort_keys=False)
+    os.replace(tmp, path)

@@ -1,0 +1,131 @@
+"""One Striking or Edge Pushing training environment: one small Drake diagram (scene/training.py),
+one Simulator, numpy only. Stepped by the worker processes of vec_env.py.
+
+Action: normalised pusher velocity in [-1, 1]^2, scaled by the task's max_pusher_speed [m/s] and
+clipped to that norm, held for one control step (1/24 s).
+"""
+
+import logging
+import math
+
+import numpy as np
+
+from drake_pns import layout
+from drake_pns.config import EnvConfig
+from drake_pns.envs import task_rules
+from drake_pns.envs.base import Env, StepResult
+from drake_pns.envs.observation import OBS_DIM, ObservationNoise, true_observation
+from drake_pns.properties import property_set
+from drake_pns.scene.sim import SceneSim, SimulationDiverged
+
+log = logging.getLogger(__name__)
+
+
+class ManipulationEnv(Env):
+    action_dim = 2
+    obs_dim = OBS_DIM
+
+    def __init__(self, config: EnvConfig = EnvConfig(), *, fidelity="training"):
+        self.config = config
+        self.task = config.task
+        self.layout = layout.LAYOUTS[self.task]
+        self.property_set = property_set(self.task)
+        self.control_dt = 1.0 / self.layout.control_hz
+        self.horizon_steps = config.horizon_steps or self.layout.horizon_steps
+        self.sim = SceneSim(self.task, fidelity)
+        self.noise = ObservationNoise(enabled=config.observation_noise)
+        self._rng = None
+        self._properties = self.property_set.nominal()
+        self._com = (0.0, 0.0)
+        self.target = np.array(self.layout.target_center)
+        self.steps = 0
+
+    @property
+    def properties(self):
+        return self._properties.copy()
+
+    def reset(self, rng, properties=None, initial_state=None, target=None):
+        """initial_state: optional ((x, y, yaw) of the object, (x, y) of the pusher)."""
+        self._rng = rng
+        L, cfg = self.layout, self.config
+        props = self.property_set.sample(rng) if properties is None else self.property_set.check(properties)
+        if target is not None:
+            self.target = np.asarray(target, dtype=float)
+        elif cfg.goal_conditioned:
+            r = L.target_region
+            self.target = rng.uniform([r.x_min, r.y_min], [r.x_max, r.y_max])
+        else:
+            self.target = np.array(L.target_center)
+        if initial_state is not None:
+            obj, pusher = initial_state
+        else:
+            obj = np.array([*L.object_start, 0.0])
+            pusher = np.array(L.pusher_start)
+            if cfg.randomize_initial_state:
+                obj = obj + rng.uniform(
+                    [-cfg.object_xy_noise, -cfg.object_xy_noise, -cfg.object_yaw_range],
+                    [cfg.object_xy_noise, cfg.object_xy_noise, cfg.object_yaw_range],
+                )
+                pusher = pusher + rng.uniform(-cfg.pusher_xy_noise, cfg.pusher_xy_noise, size=2)
+                pusher = _keep_clear(obj, pusher, L)
+        self._properties = props
+        self._com = (props[self.property_set.index("com_x")], props[self.property_set.index("com_y")])
+        self.sim.reset(props, obj, pusher)
+        self.noise.reset(rng)
+        self.steps = 0
+        return self.observe()
+
+    def observe(self):
+        obs = true_observation(self.sim.object_pose(), self.sim.pusher_xy())
+        return self.noise(self._rng, obs)
+
+    def scale_action(self, action):
+        vmax = self.layout.max_pusher_speed
+        vx = min(1.0, max(-1.0, float(action[0]))) * vmax
+        vy = min(1.0, max(-1.0, float(action[1]))) * vmax
+        n = math.hypot(vx, vy)
+        if n > vmax:
+            vx, vy = vx * vmax / n, vy * vmax / n
+        return (vx, vy)
+
+    def step(self, action):
+        self.sim.command(self.scale_action(action))
+        self.steps += 1
+        try:
+            self.sim.advance(self.control_dt)
+        except SimulationDiverged as err:
+            log.warning("%s episode diverged at step %d (%s); counted as a failure", self.task, self.steps, err)
+            return StepResult(self.observe_safe(), task_rules.FAILURE_REWARD, True, False, False, True, True)
+        pose = self.sim.object_pose()
+        vel = self.sim.object_velocity()
+        pusher = self.sim.pusher_xy()
+        outcome = task_rules.evaluate_step(
+            self.task, self.target, pose[:2], math.hypot(vel[0], vel[1]), pusher, self.com_world(pose)
+        )
+        truncated = not outcome.terminated and self.steps >= self.horizon_steps
+        success = outcome.success
+        if truncated and task_rules.in_target(self.task, self.target, pose[:2]):
+            success = True  # in the target at the horizon counts, moving or not (paper)
+        obs = self.noise(self._rng, true_observation(pose, pusher))
+        return StepResult(obs, outcome.reward, outcome.terminated, truncated, success, outcome.failure)
+
+    def observe_safe(self):
+        try:
+            return self.observe()
+        except Exception:  # a diverged state may not even evaluate
+            return np.zeros(self.obs_dim)
+
+    def com_world(self, pose):
+        """World (x, y) of the object's centre of mass [m]."""
+        cx, cy = self._com
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        return (pose[0] + c * cx - s * cy, pose[1] + s * cx + c * cy)
+
+
+def _keep_clear(obj, pusher, L):
+    """Move a perturbed pusher start back out of the object (along -x) and into the workspace."""
+    clearance = layout.PUCK_RADIUS * 1.5 + layout.PUSHER_RADIUS + 0.01
+    if math.hypot(pusher[0] - obj[0], pusher[1] - obj[1]) < clearance:
+        pusher = np.array([obj[0] - clearance, pusher[1]])
+    w = L.pusher_workspace
+    return np.clip(pusher, [w.x_min + 0.01, w.y_min + 0.01], [w.x_max - 0.01, w.y_max - 0.01])

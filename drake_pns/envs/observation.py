@@ -1,0 +1,45 @@
+"""The observation of the manipulation tasks: the one definition used by training, evaluation
+and the deployed diagram.
+
+Layout (paper, appendix "Tasks"): [object x, object y, object yaw, pusher x, pusher y] in the
+world frame [m, m, rad, m, m]. Noise (paper Table "observation noise"): step-wise N(0, sigma^2)
+drawn every step plus episodic N(0, sigma^2) drawn at reset, with sigma = 2.5 mm for positions and
+0.01 rad for the yaw. Yaw is wrapped to (-pi, pi] as a motion-capture system reports it.
+"""
+
+import math
+
+import numpy as np
+
+OBS_NAMES = ("object_x", "object_y", "object_yaw", "pusher_x", "pusher_y")
+OBS_DIM = len(OBS_NAMES)
+STEP_SIGMA = np.array([0.0025, 0.0025, 0.01, 0.0025, 0.0025])
+EPISODE_SIGMA = np.array([0.0025, 0.0025, 0.01, 0.0025, 0.0025])
+
+
+def wrap_angle(a):
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def true_observation(object_xy_yaw, pusher_xy):
+    return np.array([object_xy_yaw[0], object_xy_yaw[1], wrap_angle(object_xy_yaw[2]), pusher_xy[0], pusher_xy[1]])
+
+
+class ObservationNoise:
+    """Step-wise plus episodic Gaussian noise; `enabled=False` returns the true observation."""
+
+    def __init__(self, step_sigma=STEP_SIGMA, episode_sigma=EPISODE_SIGMA, enabled=True):
+        self.step_sigma = np.asarray(step_sigma, dtype=float)
+        self.episode_sigma = np.asarray(episode_sigma, dtype=float)
+        self.enabled = enabled
+        self.offset = np.zeros_like(self.step_sigma)
+
+    def reset(self, rng):
+        self.offset = rng.standard_normal(self.episode_sigma.shape) * self.episode_sigma if self.enabled else 0.0 * self.offset
+
+    def __call__(self, rng, obs):
+        if not self.enabled:
+            return obs.copy()
+        noisy = obs + self.offset + rng.standard_normal(obs.shape) * self.step_sigma
+        noisy[2] = wrap_angle(noisy[2])
+        return noisy

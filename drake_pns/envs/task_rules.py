@@ -1,0 +1,61 @@
+"""Task rewards, termination and success for Striking and Edge Pushing (numpy only): the one
+definition used by the training environments and by evaluation.
+
+Paper (appendix "Task rewards"): +30 for the object within the target area, -15 if the object or
+the pusher violates the workspace boundaries. Our reading where the paper is silent:
+
+- Striking succeeds when the puck comes to rest (speed < REST_SPEED) with its centre inside the
+  20 cm target square; a puck that slides through the square is not a success. An episode also
+  ends (reward 0, no success) when the puck rests where the pusher can no longer reach it.
+- Edge Pushing succeeds when the box rests within 0.10 m of the target; it fails (-15) when its
+  centre of mass leaves the table top (it falls), or the box leaves the table region.
+- Either task fails (-15) when the pusher leaves its workspace or the object leaves the region.
+"""
+
+from dataclasses import dataclass
+import math
+
+from drake_pns import layout
+
+SUCCESS_REWARD = 30.0
+FAILURE_REWARD = -15.0
+REST_SPEED = 0.01  # [m/s]
+
+
+@dataclass(frozen=True)
+class Outcome:
+    reward: float
+    terminated: bool
+    success: bool
+    failure: bool
+
+
+CONTINUE = Outcome(0.0, False, False, False)
+
+
+def in_target(task, target, xy):
+    """Striking: centre inside the square; Edge Pushing: centre within the radius."""
+    half = layout.LAYOUTS[task].target_half_size
+    dx, dy = float(xy[0]) - float(target[0]), float(xy[1]) - float(target[1])
+    if task == "striking":
+        return abs(dx) <= half and abs(dy) <= half
+    return math.hypot(dx, dy) <= half
+
+
+def evaluate_step(task, target, object_xy, object_speed, pusher_xy, com_xy_world):
+    """The outcome of one control step from the true (noise-free) state."""
+    L = layout.LAYOUTS[task]
+    if not L.pusher_workspace.contains(*pusher_xy):
+        return Outcome(FAILURE_REWARD, True, False, True)
+    if not L.object_region.contains(*object_xy):
+        return Outcome(FAILURE_REWARD, True, False, True)
+    if task == "edge_pushing":
+        half_x, half_y = 0.5 * layout.TABLE_SIZE[0], 0.5 * layout.TABLE_SIZE[1]
+        if abs(com_xy_world[0]) > half_x or abs(com_xy_world[1]) > half_y:
+            return Outcome(FAILURE_REWARD, True, False, True)  # the box falls off the edge
+    at_rest = object_speed < REST_SPEED
+    if at_rest and in_target(task, target, object_xy):
+        return Outcome(SUCCESS_REWARD, True, True, False)
+    if task == "striking" and at_rest and object_xy[0] > L.pusher_workspace.x_max + layout.PUCK_RADIUS + layout.PUSHER_RADIUS:
+        return Outcome(0.0, True, False, False)  # out of reach and not in the target
+    return CONTINUE

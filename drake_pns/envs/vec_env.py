@@ -1,0 +1,142 @@
+"""Vectorised training environments in the shape rsl_rl's VecEnv expects.
+
+The Drake simulators run in worker processes (one per core by default), each stepping a batch
+of small diagrams with numpy and no torch; this learner-side class turns the batches into torch
+tensors of shape (num_envs, ...). One message per worker per step (never per environment).
+
+Contract:
+- ``reset() -> (obs, extras)``; ``step(actions) -> (obs, rewards, dones, extras)`` with
+  ``obs`` (num_envs, obs_dim) float32, ``rewards`` (num_envs,), ``dones`` (num_envs,) bool, and
+  ``extras`` holding ``time_outs``, ``success``, ``failure``, ``diverged`` (num_envs,) and the
+  privileged ``properties`` (num_envs, n_props) and ``goal`` (num_envs, 2) of the episodes that
+  the returned ``obs`` belong to; ``stepped_properties`` are those of the episodes that took
+  the step (they differ where an episode ended and was reset).
+- Finished episodes reset automatically; ``obs`` is then the new episode's first observation.
+- ``reward_hook(obs, rewards, dones, extras) -> rewards``: set by the learner (e.g. the
+  estimator's exploration reward); called in the learner process after every step.
+- Deterministic for a given seed, whatever the worker count (one Generator per environment).
+"""
+
+import multiprocessing as mp
+import os
+
+import numpy as np
+import torch
+
+from drake_pns.config import VecEnvConfig
+from drake_pns.envs.worker import EnvBatch, worker_main
+
+
+class WorkerError(RuntimeError):
+    pass
+
+
+def _split(num_envs, num_workers):
+    bounds = np.linspace(0, num_envs, num_workers + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+
+
+class VecEnv:
+    def __init__(self, config: VecEnvConfig = VecEnvConfig(), *, processes=True, reward_hook=None):
+        self.config = config
+        self.num_envs = config.num_envs
+        self.reward_hook = reward_hook
+        workers = config.num_workers or os.cpu_count() or 1
+        self.ranges = _split(config.num_envs, min(workers, config.num_envs))
+        self.device = torch.device("cpu")
+        self._local = None
+        self._conns, self._procs = [], []
+        if processes:
+            ctx = mp.get_context("spawn")
+            for start, stop in self.ranges:
+                parent, child = ctx.Pipe()
+                p = ctx.Process(target=worker_main, args=(child, config, start, stop), daemon=True)
+                p.start()
+                self._conns.append(parent)
+                self._procs.append(p)
+            for c in self._conns:
+                self._expect(c, "ready")
+        else:
+            self._local = [EnvBatch(config, a, b) for a, b in self.ranges]
+        probe = self._local[0].envs[0] if self._local else None
+        from drake_pns.envs.observation import OBS_DIM
+
+        self.num_obs = probe.obs_dim if probe else OBS_DIM
+        self.num_actions = 2
+        self.max_episode_length = (config.env.horizon_steps or 300)
+        self._obs = None
+        self.extras = {}
+
+    def _expect(self, conn, tag="ok"):
+        try:
+            status, payload = conn.recv()
+        except EOFError:
+            status, payload = "error", "the worker process died (see its traceback above)"
+        if status == "error" or status != tag:
+            self.close()
+            raise WorkerError(f"environment worker failed: {payload}")
+        return payload
+
+    def _broadcast(self, cmd, payloads):
+        if self._local is not None:
+            return [getattr(b, cmd)(*([] if p is None else [p])) for b, p in zip(self._local, payloads)]
+        for c, p in zip(self._conns, payloads):
+            c.send((cmd, p))
+        return [self._expect(c) for c in self._conns]
+
+    def reset(self):
+        results = self._broadcast("reset", [None] * len(self.ranges))
+        obs = np.concatenate([r[0] for r in results])
+        priv = {k: np.concatenate([r[1][k] for r in results]) for k in results[0][1]}
+        self._obs = torch.as_tensor(obs, dtype=torch.float32)
+        self.extras = {k: torch.as_tensor(v, dtype=torch.float32) for k, v in priv.items()}
+        return self._obs, self.extras
+
+    def get_observations(self):
+        if self._obs is None:
+            self.reset()
+        return self._obs, self.extras
+
+    def step(self, actions):
+        a = actions.detach().cpu().numpy() if isinstance(actions, torch.Tensor) else np.asarray(actions)
+        if a.shape != (self.num_envs, self.num_actions):
+            raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {a.shape}")
+        results = self._broadcast("step", [a[s:e] for s, e in self.ranges])
+        obs = np.concatenate([r[0] for r in results])
+        info = {k: np.concatenate([r[1][k] for r in results]) for k in results[0][1]}
+        self._obs = torch.as_tensor(obs, dtype=torch.float32)
+        rewards = torch.as_tensor(info.pop("reward"), dtype=torch.float32)
+        dones = torch.as_tensor(info.pop("done"))
+        self.extras = {
+            "time_outs": torch.as_tensor(info.pop("time_out")),
+            **{k: torch.as_tensor(v) for k, v in info.items()},
+        }
+        if self.reward_hook is not None:
+            rewards = self.reward_hook(self._obs, rewards, dones, self.extras)
+        return self._obs, rewards, dones, self.extras
+
+    def worker_modules(self):
+        """sys.modules of the first worker (to check that workers never import torch)."""
+        if self._local is not None:
+            raise RuntimeError("in-process VecEnv has no workers")
+        self._conns[0].send(("modules", None))
+        return self._expect(self._conns[0])
+
+    def close(self):
+        for c in self._conns:
+            try:
+                c.send(("close", None))
+                c.recv()
+            except (OSError, EOFError):
+                pass
+        for p in self._procs:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.terminate()
+        self._conns, self._procs = [], []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

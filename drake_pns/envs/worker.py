@@ -1,0 +1,85 @@
+"""The worker side of the vectorised runner: a batch of environments stepped together, with
+automatic reset. numpy and Drake only: this module never imports torch (checked by a test)."""
+
+import os
+
+import numpy as np
+
+from drake_pns.envs.drake_env import ManipulationEnv
+
+
+def env_rngs(seed, num_envs):
+    """One Generator per environment, from the one seed; independent of the worker count."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(num_envs)]
+
+
+class EnvBatch:
+    """Environments [start, stop) of a VecEnv, stepped in this process."""
+
+    def __init__(self, config, start, stop, make_env=ManipulationEnv):
+        self.envs = [make_env(config.env) for _ in range(start, stop)]
+        self.rngs = env_rngs(config.seed, config.num_envs)[start:stop]
+        self.episode_steps = np.zeros(len(self.envs), dtype=np.int64)
+
+    def reset(self):
+        obs = np.stack([e.reset(r) for e, r in zip(self.envs, self.rngs)])
+        self.episode_steps[:] = 0
+        return obs, self.privileged()
+
+    def privileged(self):
+        return {
+            "properties": np.stack([e.properties for e in self.envs]),
+            "goal": np.stack([e.target for e in self.envs]),
+        }
+
+    def step(self, actions):
+        n = len(self.envs)
+        obs = np.zeros((n, self.envs[0].obs_dim))
+        out = {k: np.zeros(n, dtype=dt) for k, dt in (
+            ("reward", float), ("done", bool), ("time_out", bool), ("success", bool),
+            ("failure", bool), ("diverged", bool), ("episode_length", np.int64))}
+        stepped = self.privileged()  # properties/goal of the episodes that take this step
+        for i, (env, rng) in enumerate(zip(self.envs, self.rngs)):
+            r = env.step(actions[i])
+            self.episode_steps[i] += 1
+            out["reward"][i] = r.reward
+            done = r.terminated or r.truncated
+            out["done"][i], out["time_out"][i] = done, r.truncated
+            out["success"][i], out["failure"][i], out["diverged"][i] = r.success, r.failure, r.diverged
+            if done:
+                out["episode_length"][i] = self.episode_steps[i]
+                self.episode_steps[i] = 0
+                obs[i] = env.reset(rng)
+            else:
+                obs[i] = r.obs
+        out["stepped_properties"] = stepped["properties"]
+        out["stepped_goal"] = stepped["goal"]
+        out.update(self.privileged())
+        return obs, out
+
+
+def worker_main(conn, config, start, stop):
+    """Serve 'reset', 'step' and 'close' requests on `conn` for environments [start, stop)."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        batch = EnvBatch(config, start, stop)
+        conn.send(("ready", None))
+    except Exception as err:  # report construction errors to the learner instead of hanging
+        conn.send(("error", repr(err)))
+        return
+    while True:
+        cmd, payload = conn.recv()
+        try:
+            if cmd == "reset":
+                conn.send(("ok", batch.reset()))
+            elif cmd == "step":
+                conn.send(("ok", batch.step(payload)))
+            elif cmd == "modules":
+                import sys
+
+                conn.send(("ok", sorted(sys.modules)))
+            elif cmd == "close":
+                conn.send(("ok", None))
+                return
+        except Exception as err:
+            conn.send(("error", repr(err)))

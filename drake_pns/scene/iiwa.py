@@ -1,0 +1,519 @@
+"""KUKA LBR iiwa 14 R820 with a cylindrical pusher, for the high-fidelity scene (Drake only).
+
+Frames (monogram notation): W world (centre of the table top, z up, +x towards the target),
+Base = ``iiwa_link_0``, Tip = ``pusher_tip`` (bottom centre of the pusher rod, z axis along the
+rod away from the flange, i.e. pointing down in every pushing pose).
+
+Command path built by :func:`AddPlanarDiffIK` (all at the period ``control_dt``)::
+
+    pusher velocity v_WTip_xy [m/s] (2,)
+      -> PlanarTipPoseIntegrator   X_WTip_desired: fixed height, tip pointing down, clamped to a Rect
+      -> DifferentialInverseKinematicsIntegrator (joint position/velocity limits, tip yaw free)
+      -> StateInterpolatorWithDiscreteDerivative (q, qdot desired)
+      -> plant.get_desired_state_input_port(iiwa)  (implicit PD actuators, effort-limited)
+    plant state -> InverseDynamics (gravity compensation) -> plant.get_actuation_input_port(iiwa)
+
+Base pose (see :func:`iiwa_base_pose`): the arm hangs from an overhead mount above each task's
+pusher workspace. Standing behind the table's -x edge does not work with the rod pointing
+straight down: the wrist centre (joint 6) is then 0.326 m straight above the tip and the
+shoulder-to-wrist distance is at most 0.82 m (straight, singular arm), so from x <= -0.75 m the
+far edge x = 0.15 m (>= 0.9 m away) is out of reach; the only upright pose that reaches all of the
+Striking workspace stands on the table itself, 0.8 deg from the joint limits and slow in +x.
+
+Speed: with the rod held vertical, the data-sheet joint speed limits bound a straight +x tip
+speed to about 0.6-1.2 m/s over the Striking workspace (a linear program on the tip Jacobian at
+each IK pose, and :func:`check_strike_speed` in simulation). The Striking task's 1.63-1.7 m/s
+strikes are NOT reachable by this arm within its joint speed limits in this pose family.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.all import (
+    AbstractValue,
+    DifferentialInverseKinematicsIntegrator,
+    DifferentialInverseKinematicsParameters,
+    InverseDynamics,
+    InverseKinematics,
+    LeafSystem,
+    MultibodyPlant,
+    Parser,
+    PdControllerGains,
+    RigidTransform,
+    RotationMatrix,
+    Solve,
+    StateInterpolatorWithDiscreteDerivative,
+)
+
+from drake_pns import layout
+
+IIWA_SDF = "package://drake_pns/iiwa14_pusher.sdf"
+IIWA_NUM_JOINTS = 7
+IIWA_JOINT_NAMES = tuple(f"iiwa_joint_{i}" for i in range(1, IIWA_NUM_JOINTS + 1))
+# Data-sheet limits of the LBR iiwa 14 R820 (also written in the SDF; a test checks they agree).
+IIWA_Q_UPPER = np.deg2rad([170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0])  # [rad]
+IIWA_Q_LOWER = -IIWA_Q_UPPER  # [rad]
+IIWA_V_MAX = np.deg2rad([85.0, 85.0, 100.0, 75.0, 130.0, 135.0, 135.0])  # [rad/s]
+IIWA_EFFORT_MAX = np.array([320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0])  # [N m]
+IIWA_PUSHER_LENGTH = 0.20  # rod length, flange to tip [m]
+
+# Implicit PD gains of the position-controlled joints (chosen, not published): with gravity
+# feed-forward and control_dt = 5 ms the tip tracks a 0.5 m/s strike within 1.6 cm (mostly lag)
+# and 3 mm across track; the actuator effort limits above still bound the torque.
+# Kp [N m/rad], Kd [N m s/rad] (about critical damping for the link inertias seen by each joint).
+IIWA_KP = np.array([6000.0, 6000.0, 3000.0, 3000.0, 1000.0, 500.0, 300.0])
+IIWA_KD = np.array([300.0, 300.0, 120.0, 120.0, 30.0, 15.0, 6.0])
+
+# Command rate limit of the planar tip velocity [m/s^2]: reaches 1 m/s in 0.1 s (5 cm), well
+# inside what the joint torque limits allow; chosen by check_strike_speed (no published value).
+IIWA_MAX_TIP_ACCELERATION = 10.0
+
+# Elbow-up guess over the table in +x with the rod down (q2 - q4 + q6 = pi about y) [rad].
+IIWA_Q_NOMINAL_GUESS = np.array([0.0, 0.5, 0.0, -1.6, 0.0, 1.04, 0.0])
+# Hanging arm (base z down) with the tip about 0.6 m below the shoulder, rod down [rad].
+IIWA_Q_NOMINAL_GUESS_OVERHEAD = np.array([0.0, 0.7, 0.0, 1.5, 0.0, 0.8, 0.0])
+
+# Tip orientation in every pushing pose: rod pointing down (Tip z = -W z), Tip x = W x.
+R_WTip_DOWN = RotationMatrix.MakeXRotation(np.pi)
+
+
+# Base height of the overhead mount [m]: the shoulder hangs 0.64 m above the wrist, so every
+# point of either workspace is reached with >= 26 deg from all joint limits (IK grid, 7 x 7).
+IIWA_OVERHEAD_BASE_HEIGHT = 1.30
+
+
+def iiwa_base_pose(task="striking", mount="overhead"):
+    """X_WBase [m] of the arm for `task` ("striking" or "edge_pushing").
+
+    mount="overhead" (default, both tasks): the arm hangs from a gantry, base z axis pointing
+    down, IIWA_OVERHEAD_BASE_HEIGHT above the table, straight above the task's pusher-workspace
+    centre: (-0.075, 0, 1.30) for Striking, (0.425, 0, 1.30) for Edge Pushing. The arm links have
+    no collision geometry, so the object passes beneath them.
+    mount="table_end" (Striking only): base upright on a 0.30 m riser on the table's -x end at
+    (-0.55, 0, 0.30). This is the closest pose to "behind the table" that reaches the whole
+    Striking workspace, but only 0.8 deg inside the joint limits and with a kinematic +x speed
+    bound of 0.14-0.82 m/s (0.46 m/s at the puck). Behind the table edge (x <= -0.75) the far
+    edge x = 0.15 m is out of reach; Edge Pushing has no such pose.
+    """
+    ws = layout.LAYOUTS[task].pusher_workspace if task in layout.LAYOUTS else None
+    if ws is None:
+        raise ValueError(f"unknown task {task!r}; expected one of {sorted(layout.LAYOUTS)}")
+    if mount == "overhead":
+        cx, cy = ws.center
+        return RigidTransform(RotationMatrix.MakeXRotation(np.pi), [cx, cy, IIWA_OVERHEAD_BASE_HEIGHT])
+    if mount == "table_end" and task == "striking":
+        return RigidTransform([-0.55, 0.0, 0.30])
+    raise ValueError(f"no {mount!r} base pose for task {task!r} (see the docstring)")
+
+
+@dataclass
+class IiwaHandles:
+    """What the scene builders need to know about the arm in a plant."""
+
+    model_instance: object  # ModelInstanceIndex
+    base_frame: object  # Frame iiwa_link_0
+    tip_frame: object  # Frame pusher_tip
+    pusher_body: object  # Body pusher (the only body with collision geometry)
+    X_WBase: RigidTransform
+    joint_names: tuple = IIWA_JOINT_NAMES
+
+
+def AddIiwaWithPusher(plant, parser, X_WBase=None):
+    """Parses the iiwa + pusher, welds its base at `X_WBase` (default: iiwa_base_pose()) and
+    gives every actuator the implicit PD gains IIWA_KP/IIWA_KD. Call before plant.Finalize().
+
+    The caller registers models/package.xml in `parser.package_map()` first. After Finalize the
+    arm is position controlled through plant.get_desired_state_input_port(model_instance)
+    ([q; qdot], 14-vector).
+    """
+    X_WBase = iiwa_base_pose("striking") if X_WBase is None else X_WBase
+    (model,) = parser.AddModels(url=IIWA_SDF)
+    base = plant.GetFrameByName("iiwa_link_0", model)
+    plant.WeldFrames(plant.world_frame(), base, X_WBase)
+    for i, name in enumerate(IIWA_JOINT_NAMES):
+        # GetJointActuatorIndices(model) is empty before Finalize: look actuators up by name.
+        actuator = plant.GetJointActuatorByName(name, model)
+        actuator.set_controller_gains(PdControllerGains(p=IIWA_KP[i], d=IIWA_KD[i]))
+    return IiwaHandles(
+        model_instance=model,
+        base_frame=base,
+        tip_frame=plant.GetFrameByName("pusher_tip", model),
+        pusher_body=plant.GetBodyByName("pusher", model),
+        X_WBase=X_WBase,
+    )
+
+
+def MakeIiwaControllerPlant(X_WBase, time_step=0.0):
+    """A finalized plant holding only the arm (welded at X_WBase), for IK and diff IK."""
+    plant = MultibodyPlant(time_step)
+    parser = Parser(plant)
+    parser.package_map().AddPackageXml(_package_xml())
+    handles = AddIiwaWithPusher(plant, parser, X_WBase)
+    plant.Finalize()
+    return plant, handles
+
+
+def _package_xml():
+    from pathlib import Path
+
+    return str(Path(__file__).resolve().parents[2] / "models" / "package.xml")
+
+
+def CalcTipPose(plant, plant_context, handles):
+    """X_WTip in the plant context."""
+    return handles.tip_frame.CalcPoseInWorld(plant_context)
+
+
+def tip_down_angle(X_WTip):
+    """Angle [rad] between the tip's z axis and -W z (0 when the rod points straight down)."""
+    z = X_WTip.rotation().matrix()[:, 2]
+    return float(np.arccos(np.clip(-z[2], -1.0, 1.0)))
+
+
+IK_ANGLE_TOL = np.deg2rad(0.1)  # allowed tilt of the rod from vertical in SolveTipIK [rad]
+
+
+def SolveTipIK(plant, plant_context, handles, p_WTip, q_guess=None, *, angle_tol=IK_ANGLE_TOL):
+    """Arm joint angles q (7,) [rad] putting the tip at p_WTip [m] with the rod pointing down
+    (within `angle_tol` [rad]), inside the joint limits, near `q_guess`.
+
+    Other positions of the plant (objects) are held at their values in `plant_context`, which is
+    not modified. Raises RuntimeError if the solver fails or the result misses the target.
+    """
+    p_WTip = np.asarray(p_WTip, dtype=float).reshape(3)
+    q_guess = IIWA_Q_NOMINAL_GUESS if q_guess is None else np.asarray(q_guess, dtype=float)
+    ik = InverseKinematics(plant, plant_context.Clone())
+    q = ik.q()
+    prog = ik.get_mutable_prog()
+    q_all = plant.GetPositions(plant_context).copy()
+    if q_guess.shape != (IIWA_NUM_JOINTS,):
+        raise ValueError(f"q_guess must have shape (7,), got {q_guess.shape}")
+    idx = _arm_position_indices(plant, handles)
+    q_all[idx] = q_guess
+    others = np.setdiff1d(np.arange(plant.num_positions()), idx)
+    if others.size:  # objects stay where they are
+        prog.AddBoundingBoxConstraint(q_all[others], q_all[others], q[others])
+    ik.AddPositionConstraint(handles.tip_frame, np.zeros(3), plant.world_frame(), p_WTip, p_WTip)
+    ik.AddAngleBetweenVectorsConstraint(
+        plant.world_frame(), [0.0, 0.0, -1.0], handles.tip_frame, [0.0, 0.0, 1.0], 0.0, angle_tol
+    )
+    prog.AddQuadraticErrorCost(np.eye(idx.size), q_guess, q[idx])
+    result = Solve(prog, q_all)
+    q_sol = result.GetSolution(q)
+    ctx = plant_context.Clone()
+    plant.SetPositions(ctx, q_sol)
+    X_WTip = CalcTipPose(plant, ctx, handles)
+    err = np.linalg.norm(X_WTip.translation() - p_WTip)
+    if not result.is_success() or err > 1e-4 or tip_down_angle(X_WTip) > angle_tol + 1e-6:
+        raise RuntimeError(
+            f"SolveTipIK failed for p_WTip={p_WTip} (solver {result.get_solver_id().name()}, "
+            f"success={result.is_success()}, position error {err:.2e} m, "
+            f"tilt {np.rad2deg(tip_down_angle(X_WTip)):.2f} deg): the point is probably out of "
+            f"reach from the base at {handles.X_WBase.translation()}"
+        )
+    return q_sol[idx]
+
+
+def _arm_position_indices(plant, handles):
+    """Indices of the arm's 7 joint angles in the plant's position vector."""
+    return np.array(
+        [plant.GetJointByName(n, handles.model_instance).position_start() for n in handles.joint_names]
+    )
+
+
+
+# --- command path: planar tip velocity -> diff IK -> PD actuators ------------------------------
+
+
+class PlanarTipPoseIntegrator(LeafSystem):
+    """Integrates a planar tip velocity command into a desired tip pose X_WTip.
+
+    Input ``v_WTip_xy`` (2,) [m/s]. Discrete state [p_xy (2,) m, v_xy (2,) m/s], updated every
+    `dt` [s]: v moves towards the command by at most `max_acceleration` * dt (the arm's torque
+    limits cannot follow a velocity step, and a lagging PD would overshoot the joint speed
+    limits catching up), then p <- clamp(p + v dt, workspace); a clamped axis has its velocity
+    zeroed. Outputs ``X_WTip_desired`` (RigidTransform: height `tip_height` [m], rod pointing
+    down) and ``p_WTip_desired`` (3,) [m].
+    """
+
+    def __init__(self, dt, tip_height, workspace, max_acceleration=np.inf):
+        super().__init__()
+        self._dt = float(dt)
+        self._z = float(tip_height)
+        self._a_max = float(max_acceleration)
+        self._lo = np.array([workspace.x_min, workspace.y_min])
+        self._hi = np.array([workspace.x_max, workspace.y_max])
+        self.DeclareVectorInputPort("v_WTip_xy", 2)
+        x0 = np.r_[np.array(workspace.center, dtype=float), 0.0, 0.0]
+        self._state = self.DeclareDiscreteState(x0)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+        self.DeclareAbstractOutputPort(
+            "X_WTip_desired",
+            lambda: AbstractValue.Make(RigidTransform()),
+            self._calc_pose,
+            prerequisites_of_calc={self.discrete_state_ticket(self._state)},
+        )
+        self.DeclareVectorOutputPort(
+            "p_WTip_desired", 3, self._calc_position,
+            prerequisites_of_calc={self.discrete_state_ticket(self._state)},
+        )
+
+    def clamp(self, p_xy):
+        return np.clip(np.asarray(p_xy, dtype=float), self._lo, self._hi)
+
+    def set_tip_xy(self, context, p_xy):
+        """Sets the desired tip position (clamped to the workspace) at rest in `context`."""
+        context.SetDiscreteState(self._state, np.r_[self.clamp(p_xy), 0.0, 0.0])
+
+    def _update(self, context, discrete_state):
+        x = context.get_discrete_state(self._state).get_value()
+        p, v = x[:2], x[2:]
+        dv = self.get_input_port(0).Eval(context) - v
+        dv_max = self._a_max * self._dt
+        n = np.linalg.norm(dv)
+        if n > dv_max:
+            dv *= dv_max / n
+        v = v + dv
+        p_next = self.clamp(p + self._dt * v)
+        v = np.where(p_next != p + self._dt * v, 0.0, v)  # stopped by the workspace edge
+        discrete_state.set_value(self._state, np.r_[p_next, v])
+
+    def _calc_pose(self, context, output):
+        p = context.get_discrete_state(self._state).get_value()
+        output.set_value(RigidTransform(R_WTip_DOWN, [p[0], p[1], self._z]))
+
+    def _calc_position(self, context, output):
+        p = context.get_discrete_state(self._state).get_value()
+        output.SetFromVector([p[0], p[1], self._z])
+
+
+@dataclass
+class PlanarDiffIKHandles:
+    """The systems of the command path and the helper that resets them together."""
+
+    plant: object  # the scene's MultibodyPlant
+    iiwa: IiwaHandles
+    controller_plant: object  # arm-only plant used by diff IK
+    tip_pose: PlanarTipPoseIntegrator  # named "<prefix>tip_pose"
+    diff_ik: object  # DifferentialInverseKinematicsIntegrator, "<prefix>diff_ik"
+    interpolator: object  # StateInterpolatorWithDiscreteDerivative, "<prefix>desired_state"
+    q_nominal: np.ndarray  # joint-centering target [rad]
+    control_dt: float  # [s]
+    tip_height: float  # [m]
+    command_input: object = field(default=None)  # InputPort v_WTip_xy, for builder.ExportInput
+
+    def reset(self, root_context, q0):
+        """Puts the arm at q0 (at rest) and makes every command state agree with it: the diff-IK
+        integrator's positions, the derivative's history, and the desired tip xy = FK(q0)."""
+        q0 = np.asarray(q0, dtype=float)
+        plant_ctx = self.plant.GetMyMutableContextFromRoot(root_context)
+        self.plant.SetPositions(plant_ctx, self.iiwa.model_instance, q0)
+        self.plant.SetVelocities(plant_ctx, self.iiwa.model_instance, np.zeros(IIWA_NUM_JOINTS))
+        self.diff_ik.SetPositions(self.diff_ik.GetMyMutableContextFromRoot(root_context), q0)
+        self.interpolator.set_initial_position(
+            self.interpolator.GetMyMutableContextFromRoot(root_context), q0
+        )
+        p_WTip = CalcTipPose(self.plant, plant_ctx, self.iiwa).translation()
+        self.tip_pose.set_tip_xy(self.tip_pose.GetMyMutableContextFromRoot(root_context), p_WTip[:2])
+
+
+def MakeDiffIKParameters(controller_plant, control_dt, q_nominal, *, velocity_limit_fraction=0.9,
+                         centering_gain=1.0):
+    """Diff-IK parameters: model joint limits, `velocity_limit_fraction` of the data-sheet speed
+    limits (headroom for the PD's tracking overshoot), tip yaw free, joint centering [1/s]."""
+    params = DifferentialInverseKinematicsParameters(
+        controller_plant.num_positions(), controller_plant.num_velocities()
+    )
+    params.set_time_step(control_dt)
+    params.set_joint_position_limits(
+        (controller_plant.GetPositionLowerLimits(), controller_plant.GetPositionUpperLimits())
+    )
+    v_max = velocity_limit_fraction * controller_plant.GetVelocityUpperLimits()
+    params.set_joint_velocity_limits((-v_max, v_max))
+    # Flags are [wx wy wz vx vy vz] in the tip frame; Tip z is the rod axis, so wz is the yaw of
+    # a round pusher and is left free.
+    params.set_end_effector_velocity_flag([True, True, False, True, True, True])
+    params.set_nominal_joint_position(q_nominal)
+    params.set_joint_centering_gain(centering_gain * np.eye(controller_plant.num_positions()))
+    return params
+
+
+def AddPlanarDiffIK(builder, plant, handles, *, control_dt, tip_height=None, workspace=None,
+                    q_nominal=None, name_prefix="", velocity_limit_fraction=0.9,
+                    max_tip_acceleration=None):
+    """Adds the planar-velocity command path for the arm in `plant` (already finalized and in
+    `builder`) and returns PlanarDiffIKHandles. Export ``handles.command_input`` (v_WTip_xy,
+    m/s) or connect it. `control_dt` [s] is the period of the tip-pose integrator, diff IK and the
+    derivative; `tip_height` [m] defaults to layout.PUSHER_CLEARANCE; `workspace` (layout.Rect)
+    defaults to the Striking pusher workspace; `q_nominal` defaults to IK at its centre;
+    `max_tip_acceleration` [m/s^2] rate-limits the command (default IIWA_MAX_TIP_ACCELERATION).
+    Connects the arm's desired-state AND actuation input ports (gravity feed-forward).
+    """
+    tip_height = layout.PUSHER_CLEARANCE if tip_height is None else tip_height
+    if max_tip_acceleration is None:
+        max_tip_acceleration = IIWA_MAX_TIP_ACCELERATION
+    workspace = layout.STRIKING.pusher_workspace if workspace is None else workspace
+    controller_plant, ctrl = MakeIiwaControllerPlant(handles.X_WBase)
+    if q_nominal is None:
+        cx, cy = workspace.center
+        q_nominal = SolveTipIK(controller_plant, controller_plant.CreateDefaultContext(), ctrl,
+                               [cx, cy, tip_height], nominal_guess(handles.X_WBase, (cx, cy)))
+    params = MakeDiffIKParameters(controller_plant, control_dt, q_nominal,
+                                  velocity_limit_fraction=velocity_limit_fraction)
+    tip_pose = builder.AddNamedSystem(
+        name_prefix + "tip_pose", PlanarTipPoseIntegrator(control_dt, tip_height, workspace, max_tip_acceleration)
+    )
+    diff_ik = builder.AddNamedSystem(
+        name_prefix + "diff_ik",
+        DifferentialInverseKinematicsIntegrator(
+            controller_plant, ctrl.tip_frame, control_dt, params, None, True
+        ),
+    )
+    interp = builder.AddNamedSystem(
+        name_prefix + "desired_state",
+        StateInterpolatorWithDiscreteDerivative(IIWA_NUM_JOINTS, control_dt, True),
+    )
+    builder.Connect(tip_pose.GetOutputPort("X_WTip_desired"), diff_ik.GetInputPort("X_AE_desired"))
+    # robot_state makes Initialize() start the integrator at the arm's measured q.
+    builder.Connect(plant.get_state_output_port(handles.model_instance),
+                    diff_ik.GetInputPort("robot_state"))
+    builder.Connect(diff_ik.GetOutputPort("joint_positions"), interp.get_input_port())
+    builder.Connect(interp.get_output_port(), plant.get_desired_state_input_port(handles.model_instance))
+    # Gravity compensation as the PD's feed-forward (the arm's actuation input), as the robot's
+    # own controller does; without it the tip sags ~2 mm under the PD gains.
+    gravity = builder.AddNamedSystem(
+        name_prefix + "gravity_compensation",
+        InverseDynamics(controller_plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation),
+    )
+    builder.Connect(plant.get_state_output_port(handles.model_instance),
+                    gravity.get_input_port_estimated_state())
+    builder.Connect(gravity.get_output_port_generalized_force(),
+                    plant.get_actuation_input_port(handles.model_instance))
+    return PlanarDiffIKHandles(
+        plant=plant, iiwa=handles, controller_plant=controller_plant, tip_pose=tip_pose,
+        diff_ik=diff_ik, interpolator=interp, q_nominal=np.asarray(q_nominal), control_dt=control_dt,
+        tip_height=tip_height, command_input=tip_pose.GetInputPort("v_WTip_xy"),
+    )
+
+
+def nominal_guess(X_WBase, p_W_xy):
+    """An IK seed [rad] for a tip at table point p_W_xy [m]: elbow up, rod down, joint 1 turned
+    towards the point. Handles upright (base z up) and ceiling (base z down) mounts."""
+    p_Base = X_WBase.inverse().multiply(np.array([p_W_xy[0], p_W_xy[1], 0.0]))
+    q = IIWA_Q_NOMINAL_GUESS.copy()
+    if X_WBase.rotation().matrix()[2, 2] < 0.0:  # hanging arm: elbow bent, rod down
+        q = IIWA_Q_NOMINAL_GUESS_OVERHEAD.copy()
+    q[0] = np.arctan2(p_Base[1], p_Base[0]) if np.hypot(p_Base[0], p_Base[1]) > 1e-3 else 0.0
+    return q
+
+
+def BuildArmOnlyDiagram(X_WBase, *, time_step=0.001, control_dt=0.005, workspace=None,
+                        tip_height=None, max_tip_acceleration=None):
+    """A diagram with the arm alone (no table, no object) and the planar diff-IK command path,
+    its velocity command exported as "v_WTip_xy". Returns (diagram, plant, iiwa, diffik)."""
+    from pydrake.all import AddMultibodyPlant, DiagramBuilder, MultibodyPlantConfig
+
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlant(
+        MultibodyPlantConfig(time_step=time_step, discrete_contact_approximation="lagged"), builder
+    )
+    parser = Parser(plant)
+    parser.package_map().AddPackageXml(_package_xml())
+    arm = AddIiwaWithPusher(plant, parser, X_WBase)
+    plant.Finalize()
+    diffik = AddPlanarDiffIK(builder, plant, arm, control_dt=control_dt, tip_height=tip_height,
+                             workspace=workspace, max_tip_acceleration=max_tip_acceleration)
+    builder.ExportInput(diffik.command_input, "v_WTip_xy")
+    return builder.Build(), plant, arm, diffik
+
+
+def check_strike_speed(task="striking", speeds=(0.5, 1.0, 1.5, 1.7, 2.0), lanes=None, *,
+                       time_step=0.001, control_dt=0.005, X_WBase=None,
+                       max_tip_acceleration=None):
+    """Measures how well the arm tracks straight +x strikes across the task's pusher workspace.
+
+    For each lane y [m] (default: the workspace's y_min, centre, y_max) and speed v [m/s] the
+    arm starts at rest at (x_min, y), then the command steps to v_WTip = (v, 0), as a policy's
+    held action does, until the desired tip reaches x_max (where the workspace clamp stops it),
+    then holds for 0.3 s. Simulated with the arm alone at `time_step` [s], diff IK at
+    `control_dt` [s]. Returns a dict with per-(v, y) rows and the worst/best numbers:
+    ``max_tracking_error`` [m] (|p_WTip - p_WTip_desired| over the run), ``max_cross_track_error``
+    [m] (y, z only), ``max_qdot_ratio`` (max_i |qdot_i| / limit_i), ``achieved_tip_speed`` [m/s]
+    (max tip vx), ``speed_at_contact`` [m/s] (tip vx when it passes the Striking puck-contact x,
+    object_start x - puck radius - pusher radius; NaN if not reached).
+    """
+    from pydrake.all import Simulator
+
+    lay = layout.LAYOUTS[task]
+    ws = lay.pusher_workspace
+    X_WBase = iiwa_base_pose(task) if X_WBase is None else X_WBase
+    lanes = (ws.y_min, ws.center[1], ws.y_max) if lanes is None else lanes
+    x_contact = lay.object_start[0] - layout.PUCK_RADIUS - layout.PUSHER_RADIUS
+    diagram, plant, arm, diffik = BuildArmOnlyDiagram(X_WBase, time_step=time_step,
+                                                      control_dt=control_dt, workspace=ws,
+                                                      max_tip_acceleration=max_tip_acceleration)
+    simulator = Simulator(diagram)
+    root = simulator.get_mutable_context()
+    plant_ctx = plant.GetMyMutableContextFromRoot(root)
+    tip_ctx = diffik.tip_pose.GetMyContextFromRoot(root)
+    v_lim = plant.GetVelocityUpperLimits()
+    rows = []
+    for y in lanes:
+        q_start = SolveTipIK(diffik.controller_plant, diffik.controller_plant.CreateDefaultContext(),
+                             _controller_handles(diffik), [ws.x_min, y, diffik.tip_height],
+                             diffik.q_nominal)
+        for v in speeds:
+            diagram.SetDefaultContext(root)
+            root.SetTime(0.0)
+            diffik.reset(root, q_start)
+            diagram.get_input_port(0).FixValue(root, [float(v), 0.0])
+            simulator.Initialize()
+            t_end = (ws.x_max - ws.x_min) / v + 0.3
+            err = cross = qdot = vx_max = 0.0
+            v_contact = np.nan
+            x_prev = None
+            t = 0.0
+            while t < t_end - 1e-9:
+                t = min(t + time_step, t_end)
+                simulator.AdvanceTo(t)
+                p = CalcTipPose(plant, plant_ctx, arm).translation()
+                p_des = diffik.tip_pose.GetOutputPort("p_WTip_desired").Eval(tip_ctx)
+                V = arm.tip_frame.CalcSpatialVelocityInWorld(plant_ctx).translational()
+                err = max(err, np.linalg.norm(p - p_des))
+                cross = max(cross, np.linalg.norm((p - p_des)[1:]))
+                qdot = max(qdot, np.max(np.abs(plant.GetVelocities(plant_ctx)) / v_lim))
+                vx_max = max(vx_max, V[0])
+                if x_prev is not None and x_prev < x_contact <= p[0] and np.isnan(v_contact):
+                    v_contact = V[0]
+                x_prev = p[0]
+            rows.append(dict(speed=float(v), y=float(y), max_tracking_error=err,
+                             max_cross_track_error=cross, max_qdot_ratio=qdot,
+                             achieved_tip_speed=vx_max, speed_at_contact=float(v_contact)))
+    return _summarise_strikes(rows, task, X_WBase, time_step, control_dt)
+
+
+def _controller_handles(diffik):
+    """IiwaHandles of the diff-IK controller plant (for IK on the arm-only plant)."""
+    cp = diffik.controller_plant
+    (model,) = [cp.GetModelInstanceByName("iiwa14")]
+    return IiwaHandles(model, cp.GetFrameByName("iiwa_link_0", model),
+                       cp.GetFrameByName("pusher_tip", model), cp.GetBodyByName("pusher", model),
+                       diffik.iiwa.X_WBase)
+
+
+def _summarise_strikes(rows, task, X_WBase, time_step, control_dt):
+    """Per-speed worst case over the lanes, plus the raw rows."""
+    by_speed = {}
+    for r in rows:
+        s = by_speed.setdefault(r["speed"], dict(speed=r["speed"], max_tracking_error=0.0,
+                                                 max_cross_track_error=0.0, max_qdot_ratio=0.0,
+                                                 min_achieved_tip_speed=np.inf,
+                                                 min_speed_at_contact=np.inf))
+        for k in ("max_tracking_error", "max_cross_track_error", "max_qdot_ratio"):
+            s[k] = max(s[k], r[k])
+        s["min_achieved_tip_speed"] = min(s["min_achieved_tip_speed"], r["achieved_tip_speed"])
+        s["min_speed_at_contact"] = min(s["min_speed_at_contact"], r["speed_at_contact"])
+    return dict(task=task, p_WBase=X_WBase.translation().tolist(), time_step=time_step,
+                control_dt=control_dt, per_speed=list(by_speed.values()), rows=rows,
+                max_tip_speed_all_lanes=min(r["achieved_tip_speed"] for r in rows
+                                            if r["speed"] == max(by_speed)))

@@ -1,0 +1,229 @@
+"""The fast training scene: table, object, planar pusher, point contact, TAMSI.
+
+Why this model (measured in docs/PHYSICS.md and by `pns check-physics`):
+
+- One small plant per environment. Drake's SAP-based discrete solvers (lagged, similar, sap)
+  cost ~180 us per step for this tiny scene in contact; TAMSI costs ~55 us. TAMSI is deprecated
+  in Drake but present in the pinned drake==1.51.1.
+- Time step 1/48 s (2 steps per 24 Hz control step; the held command never changes mid-step).
+  At this step a strike's restitution depends on where in the step the impact falls; only
+  e <= 0.1 is realised within 0.1 (docs/PHYSICS.md). 1/72 s was no better at 0.5-1.2 m/s
+  strikes and 1/96 s cost 1.5x the time of 1/72 s.
+- The object cannot roll or pitch: a prismatic z joint then a planar (x, y, yaw) joint. At this
+  time step a free puck struck at 1 m/s tips or flips (DRAKE_NOTES); with the joints the tilt is
+  zero by construction, while gravity still loads the contacts with m g, so sliding friction is
+  exactly mu_d m g. Cost: pressure under an offset CoM does not shift (the joints carry that
+  moment), see docs/PHYSICS.md.
+- Friction is distributed over the footprint by small contact spheres: a ring of six at 2/3 of
+  the puck radius (a uniformly loaded disc has friction torque (2/3) mu N R while spinning, so the
+  ring spins down like a disc), and the four corners of the box.
+- The pusher is velocity-commanded through an explicit, nearly deadbeat velocity loop
+  u = K (v_cmd - v) with K = 0.9 m / h (TAMSI has no implicit PD actuators).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.geometry import (
+    AddContactMaterial,
+    CollisionFilterDeclaration,
+    GeometrySet,
+    ProximityProperties,
+    RoleAssign,
+    Sphere,
+)
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import (
+    AddMultibodyPlant,
+    CoulombFriction,
+    MultibodyPlantConfig,
+)
+from pydrake.multibody.tree import PlanarJoint, PrismaticJoint, SpatialInertia
+from pydrake.systems.primitives import Adder, Gain, MatrixGain
+
+from drake_pns import layout
+from drake_pns.scene import models
+
+TRAINING_TIME_STEP = 1.0 / 48.0  # [s]
+RING_COUNT = 4
+CONTACT_SPHERE_RADIUS = 0.003  # [m]
+FOOT_DROP = 0.001  # contact spheres reach this far below the object's collision shape [m]
+FOOT_STIFFNESS = 1e5  # point-contact stiffness of the object-table contact [N/m]
+FOOT_DISSIPATION = 50.0  # Hunt-Crossley dissipation of the object-table contact [s/m]
+VELOCITY_LOOP_FRACTION = 0.9  # fraction of the velocity error removed per time step
+
+
+@dataclass
+class ObjectHandles:
+    """What property application and environments need to find in a plant."""
+
+    model_instance: object
+    body: object
+    z_joint: object  # None for a free body
+    planar_joint: object  # None for a free body
+    contact_geometries: tuple  # geometries that touch the pusher (restitution lives here)
+    support_geometries: tuple  # geometries that touch the table (friction lives here)
+    table_geometries: tuple
+    rest_height: float  # z of the body origin when resting on the table [m]
+
+
+@dataclass
+class PusherHandles:
+    model_instance: object
+    x_joint: object
+    y_joint: object
+    body: object
+    geometries: tuple
+
+
+@dataclass
+class TrainingScene:
+    task: str
+    plant: object
+    scene_graph: object
+    object: ObjectHandles
+    pusher: PusherHandles
+    time_step: float
+
+
+def _foot_points(task):
+    """Contact sphere centres in the object frame [m]."""
+    if task == "striking":
+        r = 2.0 * layout.PUCK_RADIUS / 3.0
+        angles = 2.0 * np.pi * np.arange(RING_COUNT) / RING_COUNT
+        z = -0.5 * layout.PUCK_HEIGHT - FOOT_DROP + CONTACT_SPHERE_RADIUS
+        return [(r * np.cos(a), r * np.sin(a), z) for a in angles]
+    sx, sy, sz = layout.BOX_SIZE
+    inset = CONTACT_SPHERE_RADIUS
+    z = -0.5 * sz - FOOT_DROP + CONTACT_SPHERE_RADIUS
+    return [
+        (cx * (0.5 * sx - inset), cy * (0.5 * sy - inset), z)
+        for cx in (-1, 1)
+        for cy in (-1, 1)
+    ]
+
+
+def object_half_height(task):
+    return 0.5 * (layout.PUCK_HEIGHT if task == "striking" else layout.BOX_SIZE[2])
+
+
+def AddTable(plant, parser):
+    table = models.AddModel(parser, models.TABLE)
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("table_top", table))
+    return table
+
+
+def AddPlanarPusher(plant, parser):
+    instance = models.AddModel(parser, models.PLANAR_PUSHER)
+    body = plant.GetBodyByName("pusher", instance)
+    return PusherHandles(
+        model_instance=instance,
+        x_joint=plant.GetJointByName("pusher_x", instance),
+        y_joint=plant.GetJointByName("pusher_y", instance),
+        body=body,
+        geometries=(),
+    )
+
+
+def AddObject(plant, parser, task, *, planar, feet):
+    """The puck or the box; `planar` adds the no-roll/no-pitch joints, `feet` the contact
+    spheres of the training scene."""
+    instance = models.AddModel(parser, models.OBJECT_MODELS[task])
+    body = plant.GetBodyByName("puck" if task == "striking" else "box", instance)
+    z_joint = planar_joint = None
+    if planar:
+        carrier = plant.AddRigidBody("object_z_carrier", instance, SpatialInertia.Zero())
+        z_joint = plant.AddJoint(
+            PrismaticJoint("object_z", plant.world_frame(), carrier.body_frame(), [0, 0, 1])
+        )
+        planar_joint = plant.AddJoint(
+            PlanarJoint("object_planar", carrier.body_frame(), body.body_frame(), [0, 0, 0])
+        )
+    rest = object_half_height(task)
+    if feet:
+        props = ProximityProperties()
+        AddContactMaterial(
+            dissipation=FOOT_DISSIPATION,
+            point_stiffness=FOOT_STIFFNESS,
+            friction=CoulombFriction(0.2, 0.2),
+            properties=props,
+        )
+        for i, p in enumerate(_foot_points(task)):
+            plant.RegisterCollisionGeometry(
+                body, RigidTransform(p), Sphere(CONTACT_SPHERE_RADIUS), f"foot_{i}", props
+            )
+        rest += FOOT_DROP
+    return ObjectHandles(instance, body, z_joint, planar_joint, (), (), (), rest)
+
+
+def _finish_handles(plant, scene_graph, obj, pusher, *, point_contact=False):
+    """Fill in geometry ids (known only after Finalize) and filter pusher-table contact. For the
+    point-contact scene, also drop the hydroelastic properties (unused there, and they make
+    every per-episode property change re-mesh the geometry: ~0.8 ms each) and filter the
+    object's shape against the table (only its contact spheres touch the table)."""
+    inspector = scene_graph.model_inspector()
+    obj_geoms = plant.GetCollisionGeometriesForBody(obj.body)
+    feet = tuple(g for g in obj_geoms if inspector.GetName(g).endswith(tuple(
+        f"foot_{i}" for i in range(RING_COUNT))))
+    shape = tuple(g for g in obj_geoms if g not in feet)
+    table = tuple(plant.GetCollisionGeometriesForBody(plant.GetBodyByName("table_top")))
+    pusher_geoms = tuple(plant.GetCollisionGeometriesForBody(pusher.body))
+    obj.contact_geometries = shape
+    obj.support_geometries = feet if feet else shape
+    obj.table_geometries = table
+    pusher.geometries = pusher_geoms
+    filters = CollisionFilterDeclaration().ExcludeBetween(GeometrySet(list(pusher_geoms)), GeometrySet(list(table)))
+    if point_contact:
+        filters.ExcludeBetween(GeometrySet(list(shape)), GeometrySet(list(table)))
+        for g in shape + table + pusher_geoms:
+            props = ProximityProperties(inspector.GetProximityProperties(g))
+            if props.HasGroup("hydroelastic"):
+                props.RemoveProperty("hydroelastic", "compliance_type")
+                for name in list(props.GetPropertiesInGroup("hydroelastic")):
+                    props.RemoveProperty("hydroelastic", name)
+            scene_graph.AssignRole(plant.get_source_id(), g, props, RoleAssign.kReplace)
+    scene_graph.collision_filter_manager().Apply(filters)
+
+
+def AddPusherVelocityLoop(builder, plant, pusher, time_step):
+    """Explicit velocity loop u = K (v_cmd - v), K = 0.9 m/h per axis; returns the input port
+    that takes the commanded pusher velocity (vx, vy) [m/s]."""
+    m_x = pusher.body.default_mass() + plant.GetBodyByName("carriage", pusher.model_instance).default_mass()
+    m_y = pusher.body.default_mass()
+    k = VELOCITY_LOOP_FRACTION / time_step * np.array([m_x, m_y])
+    nq, nv = plant.num_positions(), plant.num_velocities()
+    select = np.zeros((2, nq + nv))
+    select[0, nq + pusher.x_joint.velocity_start()] = -k[0]
+    select[1, nq + pusher.y_joint.velocity_start()] = -k[1]
+    feedback = builder.AddNamedSystem("pusher_velocity_feedback", MatrixGain(select))
+    feedforward = builder.AddNamedSystem("pusher_velocity_gain", Gain(k))
+    total = builder.AddNamedSystem("pusher_velocity_loop", Adder(2, 2))
+    builder.Connect(plant.get_state_output_port(), feedback.get_input_port())
+    builder.Connect(feedback.get_output_port(), total.get_input_port(0))
+    builder.Connect(feedforward.get_output_port(), total.get_input_port(1))
+    builder.Connect(total.get_output_port(), plant.get_actuation_input_port(pusher.model_instance))
+    return feedforward.get_input_port()
+
+
+def AddTrainingScene(builder, task, *, time_step=TRAINING_TIME_STEP):
+    """Table + object + planar pusher with the fast contact model. Returns (scene, the
+    pusher-velocity command input port)."""
+    if task not in models.OBJECT_MODELS:
+        raise ValueError(f"unknown manipulation task {task!r}; known: {', '.join(models.OBJECT_MODELS)}")
+    plant, scene_graph = AddMultibodyPlant(
+        MultibodyPlantConfig(
+            time_step=time_step,
+            contact_model="point",
+            discrete_contact_approximation="tamsi",
+            use_sampled_output_ports=False,
+        ),
+        builder,
+    )
+    parser = models.MakeParser(plant)
+    AddTable(plant, parser)
+    obj = AddObject(plant, parser, task, planar=True, feet=True)
+    pusher = AddPlanarPusher(plant, parser)
+    plant.Finalize()
+    _finish_handles(plant, scene_graph, obj, pusher, point_contact=True)
+    command = AddPusherVelocityLoop(builder, plant, pusher, time_step)
+    return TrainingScene(task, plant, scene_graph, obj, pusher, time_step), command
