@@ -52,8 +52,15 @@ def cmd_demo(args):
 
     summary = run_scripted_demo(task=args.task, seed=args.seed, headless=args.headless,
                                 html=args.html, diagram=args.diagram)
+    if args.html:
+        print(f"wrote {args.html} (open it in a browser; works offline)")
     if args.json:
         _print_json(summary)
+    if not args.headless and sys.stdin.isatty():
+        try:
+            input("meshcat keeps serving the replay; press Enter to exit ")
+        except (EOFError, KeyboardInterrupt):
+            pass
     return 0
 
 
@@ -81,7 +88,7 @@ def build_parser():
 
     d = sub.add_parser("demo", help="scene in meshcat with a scripted poke and strike")
     d.add_argument("--task", default="striking", choices=["striking", "edge_pushing"])
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--seed", type=int, default=0, help="seed of the property sample")
     d.add_argument("--headless", action="store_true", help="no meshcat server (for CI)")
     d.add_argument("--html", help="write a standalone meshcat replay to this file")
     d.add_argument("--diagram", help="write the diagram as SVG to this file")
@@ -97,10 +104,11 @@ def main(argv=None):
     from drake_pns.properties import PropertyError
     from drake_pns.scene.models import ModelFileError
     from drake_pns.scene.restitution import CalibrationError
+    from drake_pns.scene.visualization import GraphvizMissingError
 
     try:
         return args.func(args)
-    except (ConfigError, PropertyError, ModelFileError, CalibrationError) as err:
+    except (ConfigError, PropertyError, ModelFileError, CalibrationError, GraphvizMissingError) as err:
         print(f"pns: error: {err}", file=sys.stderr)
         return 2
 

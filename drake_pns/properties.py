@@ -144,10 +144,10 @@ FRICTION_RANGE = (0.05, 0.3)
 MASS_RANGE = (0.02, 0.5)  # [kg]
 
 # The restitution range the training scene realises within 0.1 at the task's impact speeds,
-# masses and impact phases (point contact, TAMSI, h = 1/48 s; models/calibration/
+# masses and impact phases (point contact, TAMSI, h = 1/72 s; models/calibration/
 # restitution.json). Drake's discrete contact at this step does not reproduce a larger e
 # reliably (docs/PHYSICS.md); `pns check-physics` re-measures the error over this range.
-RESTITUTION_RANGES = {"striking": (0.0, 0.1), "edge_pushing": (0.0, 0.1)}
+RESTITUTION_RANGES = {"striking": (0.0, 0.08), "edge_pushing": (0.0, 0.04)}
 
 
 def _object_set(task, com_max):

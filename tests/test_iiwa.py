@@ -144,6 +144,31 @@ def test_reset_holds_still_with_zero_command():
     assert np.linalg.norm(_tip(plant, root, arm).translation() - p0) < 1e-3
 
 
+def test_striking_side_mount_reaches_whole_workspace():
+    X_WBase = iiwa.iiwa_base_pose("striking")
+    np.testing.assert_allclose(X_WBase.translation(), iiwa.IIWA_SIDE_MOUNT_POSITION)
+    plant, h = _arm_plant(X_WBase)
+    ctx = plant.CreateDefaultContext()
+    ws = layout.STRIKING.pusher_workspace
+    z = layout.PUSHER_CLEARANCE
+    qc = iiwa.SolveTipIK(plant, ctx, h, [*ws.center, z], iiwa.nominal_guess(X_WBase, ws.center))
+    # The near edge's middle (closest to the base) and the far corners are the hard points.
+    for x in np.linspace(ws.x_min, ws.x_max, 4):
+        for y in np.linspace(ws.y_min, ws.y_max, 3):
+            iiwa.SolveTipIK(plant, ctx, h, [x, y, z], qc)
+
+
+def test_side_mount_strikes_centre_lane_within_speed_limits():
+    # NOT the 1.0 m/s goal: a 1.0 m/s command reaches 0.99 m/s at the puck on y = 0 and 0.05 but
+    # only 0.70 m/s on y = -0.05 (measured, 1 ms plant step, 5 ms diff IK; max |qdot|/limit
+    # 0.96). This asserts that measured worst case minus a 0.05 m/s margin, as a regression bound.
+    r = iiwa.check_strike_speed("striking", speeds=(1.0,), lanes="centre")
+    for row in r["rows"]:
+        assert row["speed_at_contact"] >= 0.65, row
+        assert row["max_qdot_ratio"] <= 1.0, row
+        assert row["max_cross_track_error"] < 0.01, row
+
+
 def test_check_strike_speed_reports_numbers():
     r = iiwa.check_strike_speed("striking", speeds=(0.5,), lanes=(0.0,))
     (row,) = r["rows"]

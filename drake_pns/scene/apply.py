@@ -7,9 +7,12 @@ defaults, so an environment resets with SetDefaultContext and then calls ApplyOb
 Meaning of each property here (the same in every scene, checked by `pns check-physics`):
 
 - dynamic_friction mu_d: object-table kinetic friction. Drake combines two geometries'
-  coefficients as 2 mu1 mu2 / (mu1 + mu2), so the object's geometries and the table both get
-  mu_d and the pair's coefficient is exactly mu_d. The pusher keeps its own 0.2, so the
-  pusher-object coefficient is 2 (0.2) mu_d / (0.2 + mu_d) in every scene.
+  coefficients as 2 mu1 mu2 / (mu1 + mu2). In the hydroelastic scene the object and the table
+  both get mu_d, so the pair's coefficient is mu_d. In the training scene the contact spheres
+  keep a fixed FOOT_FRICTION F and the table gets mu_d F / (2 F - mu_d), so the pair is again
+  exactly mu_d while only one geometry changes per episode (each change costs ~0.2 ms). The
+  object's pusher-facing shape gets mu_d and the pusher keeps its own 0.2, so the pusher-object
+  coefficient is 2 (0.2) mu_d / (0.2 + mu_d) in every scene.
 - static_friction mu_s: written to the same geometries. Drake's discrete solvers ignore it
   (documented; only continuous point contact uses it); it stays in the property vector.
 - restitution e: the pusher-object contact's Hunt-Crossley dissipation d is set from the scene's
@@ -47,20 +50,21 @@ def _update_geometry(scene_graph, sg_context, plant, geometry_id, updates):
     scene_graph.AssignRole(sg_context, plant.get_source_id(), geometry_id, props, RoleAssign.kReplace)
 
 
-def SetFriction(scene_graph, sg_context, plant, geometry_ids, mu_static, mu_dynamic):
+def friction(mu_static, mu_dynamic):
     # Drake requires mu_s >= mu_d in CoulombFriction; mu_s is ignored by discrete solvers, so
     # when the sampled mu_s < mu_d we store max(mu_s, mu_d) (see module docstring).
-    friction = CoulombFriction(max(mu_static, mu_dynamic), mu_dynamic)
-    for g in geometry_ids:
-        _update_geometry(scene_graph, sg_context, plant, g, {("material", "coulomb_friction"): friction})
+    return CoulombFriction(max(mu_static, mu_dynamic), mu_dynamic)
 
 
-def SetDissipation(scene_graph, sg_context, plant, geometry_ids, dissipation):
-    for g in geometry_ids:
-        _update_geometry(
-            scene_graph, sg_context, plant, g,
-            {("material", "hunt_crossley_dissipation"): float(dissipation)},
-        )
+def partner_friction(mu, fixed):
+    """The coefficient that, combined with `fixed` by Drake's 2 a b / (a + b), gives `mu`."""
+    if not mu < 2.0 * fixed:
+        raise ValueError(f"friction {mu} cannot be reached against a fixed {fixed}")
+    return mu * fixed / (2.0 * fixed - mu)
+
+
+FRICTION = ("material", "coulomb_friction")
+DISSIPATION = ("material", "hunt_crossley_dissipation")
 
 
 def SetMassAndCom(plant, plant_context, body, task, mass, com_xy):
@@ -87,8 +91,20 @@ def ApplyObjectProperties(scene, context, properties, restitution_map):
     sg_context = sg.GetMyMutableContextFromRoot(context)
     SetMassAndCom(plant, plant_context, scene.object.body, scene.task, v["mass"], (v["com_x"], v["com_y"]))
     obj = scene.object
-    friction_geoms = tuple(dict.fromkeys(obj.support_geometries + obj.contact_geometries + obj.table_geometries))
-    SetFriction(sg, sg_context, plant, friction_geoms, v["static_friction"], v["dynamic_friction"])
-    d = restitution_map.dissipation(v["restitution"])
-    SetDissipation(sg, sg_context, plant, obj.contact_geometries + scene.pusher.geometries, d)
+    mu_s, mu_d = v["static_friction"], v["dynamic_friction"]
+    d = float(restitution_map.dissipation(v["restitution"]))
+    updates = {}  # geometry -> {property: value}; one AssignRole per geometry
+    if obj.foot_friction is None:  # the shape itself stands on the table
+        for g in obj.table_geometries:
+            updates.setdefault(g, {})[FRICTION] = friction(mu_s, mu_d)
+    else:
+        table = friction(partner_friction(mu_s, obj.foot_friction), partner_friction(mu_d, obj.foot_friction))
+        for g in obj.table_geometries:
+            updates.setdefault(g, {})[FRICTION] = table
+    for g in obj.contact_geometries:
+        updates.setdefault(g, {}).update({FRICTION: friction(mu_s, mu_d), DISSIPATION: d})
+    for g in scene.pusher.geometries:
+        updates.setdefault(g, {})[DISSIPATION] = d
+    for g, u in updates.items():
+        _update_geometry(sg, sg_context, plant, g, u)
     return values

@@ -27,9 +27,14 @@ def _props(pset, **values):
     return p
 
 
+SETTLE_TIME = 0.1  # let a compliant object settle into the table before launching it [s]
+
+
 def sliding_distance(sim, props, v0=LAUNCH_SPEED, max_time=4.0):
-    """Launch the object at v0 [m/s] along +x (pusher far away); return the distance [m]."""
-    sim.reset(props, (-0.5, 0.0, 0.0), (-0.7, 0.3), object_velocity=(v0, 0.0, 0.0))
+    """Launch the settled object at v0 [m/s] along +x (pusher far away); return the distance [m]."""
+    sim.reset(props, (-0.5, 0.0, 0.0), (-0.7, 0.3))
+    sim.advance(SETTLE_TIME)
+    sim.set_object_velocity((v0, 0.0, 0.0))
     x0 = sim.object_pose()[0]
     t = 0.0
     while t < max_time:
@@ -51,16 +56,20 @@ def check_friction(sim):
 
 
 def check_restitution(sim, n_levels=4):
+    """Worst |measured - requested| e at each of n_levels requested values over the sampled
+    range, across the task's impact speeds, the mass range and three impact phases."""
     pset = property_set(sim.task)
     lo, hi = pset.low[pset.index("restitution")], pset.high[pset.index("restitution")]
-    worst = 0.0
+    by_level = {}
     for e in np.linspace(lo, hi, n_levels):
+        worst = 0.0
         for v in IMPACT_SPEEDS[sim.task]:
             for m in MASSES:
                 for gap in APPROACH_GAPS:
                     measured = measure_restitution(sim, _props(pset, restitution=e, mass=m), v, approach=gap)
                     worst = max(worst, abs(measured - e))
-    return worst
+        by_level[f"{e:.3f}"] = worst
+    return by_level
 
 
 def strike_tilt_and_turn(sim, com_y, speed):
@@ -68,13 +77,15 @@ def strike_tilt_and_turn(sim, com_y, speed):
     (max tilt [deg], |yaw change| [deg]) over 1.5 s."""
     pset = property_set(sim.task)
     half = layout.PUCK_RADIUS if sim.task == "striking" else 0.5 * layout.BOX_SIZE[0]
-    props = _props(pset, com_y=com_y, mass=0.1, dynamic_friction=0.1, static_friction=0.1)
+    # mu = 0.2 keeps the fastest strike's slide (v^2 / (2 mu g) = 0.37 m at 1.2 m/s) on the table.
+    props = _props(pset, com_y=com_y, mass=0.1, dynamic_friction=0.2, static_friction=0.2)
     sim.reset(props, (0.0, 0.0, 0.0), (-(half + layout.PUSHER_RADIUS + 0.02), 0.0))
     sim.command((speed, 0.0))
     max_tilt, t = 0.0, 0.0
     yaw = 0.0
     prev = sim.object_pose()[2]
-    while t < 1.5:
+    region = layout.LAYOUTS[sim.task].object_region
+    while t < 1.5 and region.contains(*sim.object_pose()[:2]):
         sim.advance(1.0 / 96.0)
         t += 1.0 / 96.0
         if t > 0.1:
@@ -90,11 +101,14 @@ def check_scene(task, fidelity):
     sim = SceneSim(task, fidelity)
     pset = property_set(task)
     speed = max(IMPACT_SPEEDS[task])
-    tilt, turn_offset = strike_tilt_and_turn(sim, pset.high[pset.index("com_y")], speed)
-    _, turn_centred = strike_tilt_and_turn(sim, 0.0, speed)
+    tilt_offset, turn_offset = strike_tilt_and_turn(sim, pset.high[pset.index("com_y")], speed)
+    tilt_centred, turn_centred = strike_tilt_and_turn(sim, 0.0, speed)
+    tilt = max(tilt_offset, tilt_centred)
+    restitution = check_restitution(sim)
     return {
         "friction_max_rel_error": check_friction(sim),
-        "restitution_max_abs_error": check_restitution(sim),
+        "restitution_max_abs_error": max(restitution.values()),
+        "restitution_abs_error_by_level": restitution,
         "max_tilt_deg": tilt,
         "com_offset_turn_deg": turn_offset,
         "com_centred_turn_deg": turn_centred,

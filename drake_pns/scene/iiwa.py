@@ -13,17 +13,13 @@ Command path built by :func:`AddPlanarDiffIK` (all at the period ``control_dt``)
       -> plant.get_desired_state_input_port(iiwa)  (implicit PD actuators, effort-limited)
     plant state -> InverseDynamics (gravity compensation) -> plant.get_actuation_input_port(iiwa)
 
-Base pose (see :func:`iiwa_base_pose`): the arm hangs from an overhead mount above each task's
-pusher workspace. Standing behind the table's -x edge does not work with the rod pointing
-straight down: the wrist centre (joint 6) is then 0.326 m straight above the tip and the
-shoulder-to-wrist distance is at most 0.82 m (straight, singular arm), so from x <= -0.75 m the
-far edge x = 0.15 m (>= 0.9 m away) is out of reach; the only upright pose that reaches all of the
-Striking workspace stands on the table itself, 0.8 deg from the joint limits and slow in +x.
-
-Speed: with the rod held vertical, the data-sheet joint speed limits bound a straight +x tip
-speed to about 0.6-1.2 m/s over the Striking workspace (a linear program on the tip Jacobian at
-each IK pose, and :func:`check_strike_speed` in simulation). The Striking task's 1.63-1.7 m/s
-strikes are NOT reachable by this arm within its joint speed limits in this pose family.
+Base pose (see :func:`iiwa_base_pose`): Striking uses a side mount (base upright on a pedestal
+beside the table at (-0.075, -0.55, 0.20)), so a +x strike is mostly tangential about joint 1;
+it reaches the whole Striking workspace; a 1.0 m/s strike reaches 0.99 m/s at the puck on
+y >= 0 but only 0.70 m/s on y = -0.05 (the 1.0 m/s goal is not met on the whole centre lane). Edge Pushing hangs the arm from an overhead mount above its workspace.
+Standing behind the table's -x edge does not work with the rod pointing straight down (the far
+edge x = 0.15 m is out of reach); an overhead mount above the Striking workspace reaches it but
+strikes at only ~0.83 m/s on the centre lane (both kept as named mounts).
 """
 
 from dataclasses import dataclass, field
@@ -64,6 +60,11 @@ IIWA_PUSHER_LENGTH = 0.20  # rod length, flange to tip [m]
 IIWA_KP = np.array([6000.0, 6000.0, 3000.0, 3000.0, 1000.0, 500.0, 300.0])
 IIWA_KD = np.array([300.0, 300.0, 120.0, 120.0, 30.0, 15.0, 6.0])
 
+# Fraction of the data-sheet joint speed limits that diff IK may command. The PD lags the
+# command by ~1.5 cm while the tip accelerates and overshoots by ~0.1 of the limit catching up; at
+# 0.85 the strongest strike (side mount, 1.2 m/s) peaks at 0.95 of the limits (check_strike_speed).
+IIWA_VELOCITY_LIMIT_FRACTION = 0.85
+
 # Command rate limit of the planar tip velocity [m/s^2]: reaches 1 m/s in 0.1 s (5 cm), well
 # inside what the joint torque limits allow; chosen by check_strike_speed (no published value).
 IIWA_MAX_TIP_ACCELERATION = 10.0
@@ -81,26 +82,42 @@ R_WTip_DOWN = RotationMatrix.MakeXRotation(np.pi)
 # point of either workspace is reached with >= 26 deg from all joint limits (IK grid, 7 x 7).
 IIWA_OVERHEAD_BASE_HEIGHT = 1.30
 
+# Side mount for Striking [m]: base upright on a pedestal beside the table's -y edge, level with
+# the workspace centre in x, 0.20 m above the table top. A +x strike is then mostly tangential
+# about joint 1. 0.20 m is about the only height that reaches the whole workspace from y = -0.55:
+# the near edge (0.35 m from the base axis) needs the shoulder >= ~0.2 m above the wrist (the
+# elbow folds to at most 120 deg), the far corners (0.78 m) need it <= ~0.25 m (straight arm).
+IIWA_SIDE_MOUNT_POSITION = (-0.075, -0.55, 0.20)
 
-def iiwa_base_pose(task="striking", mount="overhead"):
+# Default mount of each task.
+IIWA_DEFAULT_MOUNT = {"striking": "side", "edge_pushing": "overhead"}
+
+
+def iiwa_base_pose(task="striking", mount=None):
     """X_WBase [m] of the arm for `task` ("striking" or "edge_pushing").
 
-    mount="overhead" (default, both tasks): the arm hangs from a gantry, base z axis pointing
-    down, IIWA_OVERHEAD_BASE_HEIGHT above the table, straight above the task's pusher-workspace
-    centre: (-0.075, 0, 1.30) for Striking, (0.425, 0, 1.30) for Edge Pushing. The arm links have
-    no collision geometry, so the object passes beneath them.
+    mount=None: IIWA_DEFAULT_MOUNT[task] ("side" for Striking, "overhead" for Edge Pushing).
+    mount="side" (Striking only): base upright (z up) at IIWA_SIDE_MOUNT_POSITION, beside the
+    table; reaches the whole Striking workspace. A 1.0 m/s +x strike reaches 0.99 m/s at the puck
+    on y = 0 and 0.05 but only 0.70 m/s on y = -0.05 (check_strike_speed); the 1.0 m/s goal is
+    NOT met on the whole centre lane. At base z = 0 the centre lane strikes at >= 0.99 (1.0 cmd)
+    and 1.21 m/s (1.2 cmd), but the near edge y = -0.2 is then out of reach.
+    mount="overhead": the arm hangs from a gantry, base z axis pointing down,
+    IIWA_OVERHEAD_BASE_HEIGHT above the task's pusher-workspace centre: (-0.075, 0, 1.30) for
+    Striking, (0.425, 0, 1.30) for Edge Pushing. Striking from here tops out at ~0.83 m/s on the
+    centre lane. The arm links have no collision geometry, so the object passes beneath them.
     mount="table_end" (Striking only): base upright on a 0.30 m riser on the table's -x end at
-    (-0.55, 0, 0.30). This is the closest pose to "behind the table" that reaches the whole
-    Striking workspace, but only 0.8 deg inside the joint limits and with a kinematic +x speed
-    bound of 0.14-0.82 m/s (0.46 m/s at the puck). Behind the table edge (x <= -0.75) the far
-    edge x = 0.15 m is out of reach; Edge Pushing has no such pose.
+    (-0.55, 0, 0.30): only 0.8 deg inside the joint limits and slow in +x (0.46 m/s at the puck).
     """
-    ws = layout.LAYOUTS[task].pusher_workspace if task in layout.LAYOUTS else None
-    if ws is None:
+    if task not in layout.LAYOUTS:
         raise ValueError(f"unknown task {task!r}; expected one of {sorted(layout.LAYOUTS)}")
+    ws = layout.LAYOUTS[task].pusher_workspace
+    mount = IIWA_DEFAULT_MOUNT[task] if mount is None else mount
     if mount == "overhead":
         cx, cy = ws.center
         return RigidTransform(RotationMatrix.MakeXRotation(np.pi), [cx, cy, IIWA_OVERHEAD_BASE_HEIGHT])
+    if mount == "side" and task == "striking":
+        return RigidTransform(list(IIWA_SIDE_MOUNT_POSITION))
     if mount == "table_end" and task == "striking":
         return RigidTransform([-0.55, 0.0, 0.30])
     raise ValueError(f"no {mount!r} base pose for task {task!r} (see the docstring)")
@@ -171,6 +188,7 @@ def tip_down_angle(X_WTip):
 
 
 IK_ANGLE_TOL = np.deg2rad(0.1)  # allowed tilt of the rod from vertical in SolveTipIK [rad]
+_IK_ANGLE_SLACK = np.deg2rad(0.05)  # solver tolerance on that bound [rad]
 
 
 def SolveTipIK(plant, plant_context, handles, p_WTip, q_guess=None, *, angle_tol=IK_ANGLE_TOL):
@@ -204,7 +222,9 @@ def SolveTipIK(plant, plant_context, handles, p_WTip, q_guess=None, *, angle_tol
     plant.SetPositions(ctx, q_sol)
     X_WTip = CalcTipPose(plant, ctx, handles)
     err = np.linalg.norm(X_WTip.translation() - p_WTip)
-    if not result.is_success() or err > 1e-4 or tip_down_angle(X_WTip) > angle_tol + 1e-6:
+    # SNOPT meets the angle constraint (a bound on a cosine) only to its feasibility tolerance,
+    # which near 0 deg is a few 0.01 deg of angle: accept that much beyond angle_tol.
+    if not result.is_success() or err > 1e-4 or tip_down_angle(X_WTip) > angle_tol + _IK_ANGLE_SLACK:
         raise RuntimeError(
             f"SolveTipIK failed for p_WTip={p_WTip} (solver {result.get_solver_id().name()}, "
             f"success={result.is_success()}, position error {err:.2e} m, "
@@ -233,11 +253,18 @@ class PlanarTipPoseIntegrator(LeafSystem):
     limits cannot follow a velocity step, and a lagging PD would overshoot the joint speed
     limits catching up), then p <- clamp(p + v dt, workspace); a clamped axis has its velocity
     zeroed. Outputs ``X_WTip_desired`` (RigidTransform: height `tip_height` [m], rod pointing
-    down) and ``p_WTip_desired`` (3,) [m].
+    down, Tip x at angle `tip_yaw` [rad] from W x about W z) and ``p_WTip_desired`` (3,) [m].
+
+    The yaw of a round pusher is free in diff IK, but it must be close to the arm's actual tip
+    yaw: diff IK's rotation error is one angle-axis vector, and with a large yaw error its tilt
+    components point the wrong way (rotated by about half the yaw error), so the tilt correction
+    becomes a limit cycle at rest (seen with a side mount at ~2 rad yaw error: 0.4 deg of tilt
+    and joints chattering at 1.4x their speed limits). AddPlanarDiffIK passes the yaw of q_nominal.
     """
 
-    def __init__(self, dt, tip_height, workspace, max_acceleration=np.inf):
+    def __init__(self, dt, tip_height, workspace, max_acceleration=np.inf, tip_yaw=0.0):
         super().__init__()
+        self._R = RotationMatrix.MakeZRotation(float(tip_yaw)) @ R_WTip_DOWN
         self._dt = float(dt)
         self._z = float(tip_height)
         self._a_max = float(max_acceleration)
@@ -280,7 +307,7 @@ class PlanarTipPoseIntegrator(LeafSystem):
 
     def _calc_pose(self, context, output):
         p = context.get_discrete_state(self._state).get_value()
-        output.set_value(RigidTransform(R_WTip_DOWN, [p[0], p[1], self._z]))
+        output.set_value(RigidTransform(self._R, [p[0], p[1], self._z]))
 
     def _calc_position(self, context, output):
         p = context.get_discrete_state(self._state).get_value()
@@ -317,10 +344,13 @@ class PlanarDiffIKHandles:
         self.tip_pose.set_tip_xy(self.tip_pose.GetMyMutableContextFromRoot(root_context), p_WTip[:2])
 
 
-def MakeDiffIKParameters(controller_plant, control_dt, q_nominal, *, velocity_limit_fraction=0.9,
+def MakeDiffIKParameters(controller_plant, control_dt, q_nominal, *, velocity_limit_fraction=None,
                          centering_gain=1.0):
     """Diff-IK parameters: model joint limits, `velocity_limit_fraction` of the data-sheet speed
-    limits (headroom for the PD's tracking overshoot), tip yaw free, joint centering [1/s]."""
+    limits (default IIWA_VELOCITY_LIMIT_FRACTION: headroom for the PD's tracking overshoot), tip
+    yaw free, joint centering [1/s]."""
+    if velocity_limit_fraction is None:
+        velocity_limit_fraction = IIWA_VELOCITY_LIMIT_FRACTION
     params = DifferentialInverseKinematicsParameters(
         controller_plant.num_positions(), controller_plant.num_velocities()
     )
@@ -339,7 +369,7 @@ def MakeDiffIKParameters(controller_plant, control_dt, q_nominal, *, velocity_li
 
 
 def AddPlanarDiffIK(builder, plant, handles, *, control_dt, tip_height=None, workspace=None,
-                    q_nominal=None, name_prefix="", velocity_limit_fraction=0.9,
+                    q_nominal=None, name_prefix="", velocity_limit_fraction=None,
                     max_tip_acceleration=None):
     """Adds the planar-velocity command path for the arm in `plant` (already finalized and in
     `builder`) and returns PlanarDiffIKHandles. Export ``handles.command_input`` (v_WTip_xy,
@@ -361,7 +391,9 @@ def AddPlanarDiffIK(builder, plant, handles, *, control_dt, tip_height=None, wor
     params = MakeDiffIKParameters(controller_plant, control_dt, q_nominal,
                                   velocity_limit_fraction=velocity_limit_fraction)
     tip_pose = builder.AddNamedSystem(
-        name_prefix + "tip_pose", PlanarTipPoseIntegrator(control_dt, tip_height, workspace, max_tip_acceleration)
+        name_prefix + "tip_pose",
+        PlanarTipPoseIntegrator(control_dt, tip_height, workspace, max_tip_acceleration,
+                                tip_yaw=tip_yaw_at(controller_plant, ctrl, q_nominal)),
     )
     diff_ik = builder.AddNamedSystem(
         name_prefix + "diff_ik",
@@ -396,6 +428,14 @@ def AddPlanarDiffIK(builder, plant, handles, *, control_dt, tip_height=None, wor
     )
 
 
+def tip_yaw_at(plant, handles, q):
+    """Yaw [rad] of the tip's x axis about W z at arm joint angles q (plant holds only the arm)."""
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, np.asarray(q, dtype=float))
+    R = CalcTipPose(plant, ctx, handles).rotation().matrix()
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
 def nominal_guess(X_WBase, p_W_xy):
     """An IK seed [rad] for a tip at table point p_W_xy [m]: elbow up, rod down, joint 1 turned
     towards the point. Handles upright (base z up) and ceiling (base z down) mounts."""
@@ -408,7 +448,8 @@ def nominal_guess(X_WBase, p_W_xy):
 
 
 def BuildArmOnlyDiagram(X_WBase, *, time_step=0.001, control_dt=0.005, workspace=None,
-                        tip_height=None, max_tip_acceleration=None):
+                        tip_height=None, max_tip_acceleration=None, velocity_limit_fraction=None,
+                        q_nominal=None):
     """A diagram with the arm alone (no table, no object) and the planar diff-IK command path,
     its velocity command exported as "v_WTip_xy". Returns (diagram, plant, iiwa, diffik)."""
     from pydrake.all import AddMultibodyPlant, DiagramBuilder, MultibodyPlantConfig
@@ -422,17 +463,19 @@ def BuildArmOnlyDiagram(X_WBase, *, time_step=0.001, control_dt=0.005, workspace
     arm = AddIiwaWithPusher(plant, parser, X_WBase)
     plant.Finalize()
     diffik = AddPlanarDiffIK(builder, plant, arm, control_dt=control_dt, tip_height=tip_height,
-                             workspace=workspace, max_tip_acceleration=max_tip_acceleration)
+                             workspace=workspace, max_tip_acceleration=max_tip_acceleration,
+                             velocity_limit_fraction=velocity_limit_fraction, q_nominal=q_nominal)
     builder.ExportInput(diffik.command_input, "v_WTip_xy")
     return builder.Build(), plant, arm, diffik
 
 
 def check_strike_speed(task="striking", speeds=(0.5, 1.0, 1.5, 1.7, 2.0), lanes=None, *,
                        time_step=0.001, control_dt=0.005, X_WBase=None,
-                       max_tip_acceleration=None):
+                       max_tip_acceleration=None, velocity_limit_fraction=None):
     """Measures how well the arm tracks straight +x strikes across the task's pusher workspace.
 
-    For each lane y [m] (default: the workspace's y_min, centre, y_max) and speed v [m/s] the
+    For each lane y [m] (`lanes`: a sequence or a name, see _lane_set; default the workspace's
+    y_min, centre, y_max) and speed v [m/s] the
     arm starts at rest at (x_min, y), then the command steps to v_WTip = (v, 0), as a policy's
     held action does, until the desired tip reaches x_max (where the workspace clamp stops it),
     then holds for 0.3 s. Simulated with the arm alone at `time_step` [s], diff IK at
@@ -447,11 +490,12 @@ def check_strike_speed(task="striking", speeds=(0.5, 1.0, 1.5, 1.7, 2.0), lanes=
     lay = layout.LAYOUTS[task]
     ws = lay.pusher_workspace
     X_WBase = iiwa_base_pose(task) if X_WBase is None else X_WBase
-    lanes = (ws.y_min, ws.center[1], ws.y_max) if lanes is None else lanes
+    lanes = _lane_set(ws, lanes)
     x_contact = lay.object_start[0] - layout.PUCK_RADIUS - layout.PUSHER_RADIUS
     diagram, plant, arm, diffik = BuildArmOnlyDiagram(X_WBase, time_step=time_step,
                                                       control_dt=control_dt, workspace=ws,
-                                                      max_tip_acceleration=max_tip_acceleration)
+                                                      max_tip_acceleration=max_tip_acceleration,
+                                                      velocity_limit_fraction=velocity_limit_fraction)
     simulator = Simulator(diagram)
     root = simulator.get_mutable_context()
     plant_ctx = plant.GetMyMutableContextFromRoot(root)
@@ -490,6 +534,20 @@ def check_strike_speed(task="striking", speeds=(0.5, 1.0, 1.5, 1.7, 2.0), lanes=
                              max_cross_track_error=cross, max_qdot_ratio=qdot,
                              achieved_tip_speed=vx_max, speed_at_contact=float(v_contact)))
     return _summarise_strikes(rows, task, X_WBase, time_step, control_dt)
+
+
+def _lane_set(ws, lanes):
+    """Lane y values [m]: a sequence, or "edges_and_centre" (None), "centre" (y = -0.05, 0, 0.05:
+    the Striking centre lane), "edges" (y_min, y_max), "all" (all of these)."""
+    cy = ws.center[1]
+    sets = {"edges_and_centre": (ws.y_min, cy, ws.y_max), "centre": (cy - 0.05, cy, cy + 0.05),
+            "edges": (ws.y_min, ws.y_max)}
+    sets["all"] = (ws.y_min, *sets["centre"], ws.y_max)
+    if lanes is None:
+        lanes = "edges_and_centre"
+    if isinstance(lanes, str):
+        return sets[lanes]
+    return tuple(float(y) for y in lanes)
 
 
 def _controller_handles(diffik):

@@ -23,13 +23,18 @@ class SimulationDiverged(RuntimeError):
 class SceneSim:
     """One scene, one diagram, one reusable Simulator."""
 
-    def __init__(self, task, fidelity="training", *, restitution_map=None, time_step=None):
+    def __init__(self, task, fidelity="training", *, restitution_map=None, time_step=None, meshcat=None):
         if fidelity not in SCENE_BUILDERS:
             raise ValueError(f"unknown scene fidelity {fidelity!r}; known: {', '.join(SCENE_BUILDERS)}")
         builder = DiagramBuilder()
         kwargs = {} if time_step is None else {"time_step": time_step}
         self.scene, command = SCENE_BUILDERS[fidelity](builder, task, **kwargs)
         builder.ExportInput(command, "pusher_velocity")
+        self.visualizer = None
+        if meshcat is not None:
+            from drake_pns.scene.visualization import AddMeshcatVisualization
+
+            self.visualizer = AddMeshcatVisualization(builder, self.scene.scene_graph, meshcat, task)
         self.diagram = builder.Build()
         self.context = self.diagram.CreateDefaultContext()
         self.simulator = Simulator(self.diagram, self.context)
@@ -84,6 +89,20 @@ class SceneSim:
         else:
             X = RigidTransform(RotationMatrix.MakeZRotation(yaw), [x, y, obj.rest_height])
             self.plant.SetFreeBodyPose(ctx, obj.body, X)
+            from pydrake.multibody.math import SpatialVelocity
+
+            self.plant.SetFreeBodySpatialVelocity(
+                ctx, obj.body, SpatialVelocity([0, 0, velocity[2]], [velocity[0], velocity[1], 0.0])
+            )
+
+    def set_object_velocity(self, velocity):
+        """Set (vx, vy, wz) [m/s, m/s, rad/s] of the object, keeping its pose."""
+        self._x = None
+        obj, ctx = self.scene.object, self.plant_context
+        if obj.planar_joint is not None:
+            obj.planar_joint.set_translational_velocity(ctx, velocity[:2])
+            obj.planar_joint.set_angular_velocity(ctx, velocity[2])
+        else:
             from pydrake.multibody.math import SpatialVelocity
 
             self.plant.SetFreeBodySpatialVelocity(

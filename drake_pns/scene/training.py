@@ -5,10 +5,11 @@ Why this model (measured in docs/PHYSICS.md and by `pns check-physics`):
 - One small plant per environment. Drake's SAP-based discrete solvers (lagged, similar, sap)
   cost ~180 us per step for this tiny scene in contact; TAMSI costs ~55 us. TAMSI is deprecated
   in Drake but present in the pinned drake==1.51.1.
-- Time step 1/48 s (2 steps per 24 Hz control step; the held command never changes mid-step).
-  At this step a strike's restitution depends on where in the step the impact falls; only
-  e <= 0.1 is realised within 0.1 (docs/PHYSICS.md). 1/72 s was no better at 0.5-1.2 m/s
-  strikes and 1/96 s cost 1.5x the time of 1/72 s.
+- Time step 1/72 s (3 steps per 24 Hz control step; the held command never changes mid-step).
+  Semi-implicit Euler shortens a slide by v h / 2, a relative error mu g h / v: 4.3 % for the
+  hardest strike (mu = 0.3, v = 0.94 m/s) at 1/72 s, 6.5 % at 1/48 s (over the 5 % the
+  physics checks allow). A strike's restitution depends on where in the step the impact falls,
+  so only a small e is realised within 0.1 (docs/PHYSICS.md).
 - The object cannot roll or pitch: a prismatic z joint then a planar (x, y, yaw) joint. At this
   time step a free puck struck at 1 m/s tips or flips (DRAKE_NOTES); with the joints the tilt is
   zero by construction, while gravity still loads the contacts with m g, so sliding friction is
@@ -44,12 +45,13 @@ from pydrake.systems.primitives import Adder, Gain, MatrixGain
 from drake_pns import layout
 from drake_pns.scene import models
 
-TRAINING_TIME_STEP = 1.0 / 48.0  # [s]
+TRAINING_TIME_STEP = 1.0 / 72.0  # [s]
 RING_COUNT = 4
 CONTACT_SPHERE_RADIUS = 0.003  # [m]
 FOOT_DROP = 0.001  # contact spheres reach this far below the object's collision shape [m]
 FOOT_STIFFNESS = 1e5  # point-contact stiffness of the object-table contact [N/m]
 FOOT_DISSIPATION = 50.0  # Hunt-Crossley dissipation of the object-table contact [s/m]
+FOOT_FRICTION = 1.0  # fixed; the table's coefficient is set so the pair gives mu_d (apply.py)
 VELOCITY_LOOP_FRACTION = 0.9  # fraction of the velocity error removed per time step
 
 
@@ -65,6 +67,7 @@ class ObjectHandles:
     support_geometries: tuple  # geometries that touch the table (friction lives here)
     table_geometries: tuple
     rest_height: float  # z of the body origin when resting on the table [m]
+    foot_friction: float = None  # fixed friction of the contact spheres; None without spheres
 
 
 @dataclass
@@ -145,7 +148,7 @@ def AddObject(plant, parser, task, *, planar, feet):
         AddContactMaterial(
             dissipation=FOOT_DISSIPATION,
             point_stiffness=FOOT_STIFFNESS,
-            friction=CoulombFriction(0.2, 0.2),
+            friction=CoulombFriction(FOOT_FRICTION, FOOT_FRICTION),
             properties=props,
         )
         for i, p in enumerate(_foot_points(task)):
@@ -153,7 +156,8 @@ def AddObject(plant, parser, task, *, planar, feet):
                 body, RigidTransform(p), Sphere(CONTACT_SPHERE_RADIUS), f"foot_{i}", props
             )
         rest += FOOT_DROP
-    return ObjectHandles(instance, body, z_joint, planar_joint, (), (), (), rest)
+    return ObjectHandles(instance, body, z_joint, planar_joint, (), (), (), rest,
+                         FOOT_FRICTION if feet else None)
 
 
 def _finish_handles(plant, scene_graph, obj, pusher, *, point_contact=False):

@@ -1,0 +1,52 @@
+"""Meshcat visualisation of any scene (with the pusher workspace and the target drawn on the
+table) and the diagram rendered to SVG with pydot. The caller owns the Meshcat instance: this
+module never starts a server on its own."""
+
+import shutil
+
+from pydrake.geometry import Box, MeshcatVisualizer, MeshcatVisualizerParams, Rgba, Role
+from pydrake.math import RigidTransform
+
+from drake_pns import layout
+
+WORKSPACE_RGBA = Rgba(1.0, 0.85, 0.1, 0.45)  # yellow, as in the paper's figures
+TARGET_RGBA = Rgba(0.1, 0.8, 0.2, 0.6)  # green
+
+
+def DrawTaskRegions(meshcat, task, target=None):
+    """Draw the pusher workspace and the target as thin slabs just above the table top."""
+    L = layout.LAYOUTS[task]
+    w = L.pusher_workspace
+    _slab(meshcat, "task/workspace", w.x_max - w.x_min, w.y_max - w.y_min, w.center, WORKSPACE_RGBA)
+    tx, ty = L.target_center if target is None else target
+    side = 2.0 * L.target_half_size
+    _slab(meshcat, "task/target", side, side, (tx, ty), TARGET_RGBA)
+
+
+def _slab(meshcat, path, sx, sy, center, rgba, thickness=0.0005):
+    meshcat.SetObject(path, Box(sx, sy, thickness), rgba)
+    meshcat.SetTransform(path, RigidTransform([center[0], center[1], 0.5 * thickness]))
+
+
+def AddMeshcatVisualization(builder, scene_graph, meshcat, task):
+    """Illustration geometry of the scene plus the task regions; returns the visualizer."""
+    visualizer = MeshcatVisualizer.AddToBuilder(
+        builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration)
+    )
+    DrawTaskRegions(meshcat, task)
+    return visualizer
+
+
+class GraphvizMissingError(RuntimeError):
+    pass
+
+
+def SaveDiagramSvg(diagram, path, max_depth=2):
+    """Render the diagram with pydot; needs Graphviz's `dot` (Debian package graphviz)."""
+    import pydot
+
+    if shutil.which("dot") is None:
+        raise GraphvizMissingError("SVG output needs Graphviz's `dot` (apt-get install graphviz)")
+    (graph,) = pydot.graph_from_dot_data(diagram.GetGraphvizString(max_depth=max_depth))
+    graph.write_svg(str(path))
+    return path

@@ -1,0 +1,100 @@
+"""The single-environment contract: shapes, seeding, noise statistics, termination, success."""
+
+import numpy as np
+import pytest
+
+from drake_pns import layout
+from drake_pns.config import EnvConfig
+from drake_pns.envs import task_rules
+from drake_pns.envs.drake_env import ManipulationEnv
+from drake_pns.envs.observation import EPISODE_SIGMA, OBS_DIM, STEP_SIGMA
+from drake_pns.properties import STRIKING, PropertyError
+
+
+@pytest.fixture(scope="module")
+def env():
+    return ManipulationEnv(EnvConfig(task="striking"))
+
+
+def test_shapes_and_seeding(env):
+    obs_a = [env.reset(np.random.default_rng(5))] + [env.step(np.array([0.3, 0.0])).obs for _ in range(10)]
+    props_a = env.properties
+    obs_b = [env.reset(np.random.default_rng(5))] + [env.step(np.array([0.3, 0.0])).obs for _ in range(10)]
+    assert obs_a[0].shape == (OBS_DIM,)
+    np.testing.assert_array_equal(np.array(obs_a), np.array(obs_b))
+    np.testing.assert_array_equal(props_a, env.properties)
+    assert not np.array_equal(env.reset(np.random.default_rng(6)), obs_a[0])
+
+
+def test_noise_statistics(env):
+    rng = np.random.default_rng(0)
+    within, first = [], []
+    for _ in range(300):
+        first.append(env.reset(rng, properties=STRIKING.nominal()))
+    first = np.array(first)
+    # across episodes: step and episodic noise add up
+    np.testing.assert_allclose(first.std(axis=0), np.hypot(STEP_SIGMA, EPISODE_SIGMA), rtol=0.15)
+    env.reset(rng, properties=STRIKING.nominal())
+    within = np.array([env.observe() for _ in range(400)])
+    # within an episode only the step-wise noise varies (object and pusher at rest)
+    np.testing.assert_allclose(within.std(axis=0), STEP_SIGMA, rtol=0.15)
+
+
+def test_pusher_leaving_workspace_fails_with_penalty(env):
+    env.reset(np.random.default_rng(1), properties=STRIKING.nominal())
+    for _ in range(100):
+        r = env.step(np.array([-1.0, 0.0]))  # straight back, out of the workspace
+        if r.terminated:
+            break
+    assert r.terminated and r.failure and not r.success
+    assert r.reward == task_rules.FAILURE_REWARD
+
+
+def test_puck_resting_in_target_is_a_success(env):
+    L = layout.STRIKING
+    env.reset(np.random.default_rng(2), properties=STRIKING.nominal(),
+              initial_state=((L.target_center[0], L.target_center[1], 0.0), L.pusher_start))
+    r = env.step(np.zeros(2))
+    assert r.terminated and r.success and r.reward == task_rules.SUCCESS_REWARD
+
+
+def test_horizon_truncates():
+    env = ManipulationEnv(EnvConfig(task="striking", horizon_steps=3))
+    env.reset(np.random.default_rng(0), properties=STRIKING.nominal())
+    results = [env.step(np.zeros(2)) for _ in range(3)]
+    assert [r.truncated for r in results] == [False, False, True]
+    assert not any(r.terminated for r in results)
+
+
+def test_edge_box_falling_off_the_table_fails():
+    env = ManipulationEnv(EnvConfig(task="edge_pushing", observation_noise=False))
+    L = layout.EDGE_PUSHING
+    env.reset(np.random.default_rng(0), properties=None,
+              initial_state=((0.6, 0.0, 0.0), (0.52, 0.0)))
+    for _ in range(120):
+        r = env.step(np.array([1.0, 0.0]))  # keep pushing over the edge
+        if r.terminated:
+            break
+    assert r.failure and r.reward == task_rules.FAILURE_REWARD
+    assert env.sim.object_pose()[0] > 0.7 or not L.pusher_workspace.contains(*env.sim.pusher_xy())
+
+
+def test_bad_property_is_rejected_before_simulation(env):
+    p = STRIKING.nominal()
+    p[STRIKING.index("dynamic_friction")] = 0.9
+    with pytest.raises(PropertyError, match="dynamic_friction=0.9"):
+        env.reset(np.random.default_rng(0), properties=p)
+
+
+def test_divergence_ends_the_episode_as_a_failure(env, monkeypatch, caplog):
+    from drake_pns.scene.sim import SimulationDiverged
+
+    env.reset(np.random.default_rng(0), properties=STRIKING.nominal())
+
+    def boom(dt):
+        raise SimulationDiverged("non-finite state")
+
+    monkeypatch.setattr(env.sim, "advance", boom)
+    r = env.step(np.zeros(2))
+    assert r.terminated and r.failure and r.diverged
+    assert "diverged" in caplog.text

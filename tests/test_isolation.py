@@ -1,0 +1,37 @@
+"""Drake code never imports torch; shared definitions import neither torch nor pydrake."""
+
+import subprocess
+import sys
+
+import pytest
+
+DRAKE_ONLY = [
+    "drake_pns.scene.training",
+    "drake_pns.scene.hifi",
+    "drake_pns.scene.sim",
+    "drake_pns.scene.apply",
+    "drake_pns.scene.checks",
+    "drake_pns.scene.iiwa",
+    "drake_pns.scene.cartpole",
+    "drake_pns.envs.drake_env",
+    "drake_pns.envs.cartpole",
+    "drake_pns.envs.worker",
+]
+PLAIN = ["drake_pns.properties", "drake_pns.layout", "drake_pns.config", "drake_pns.envs.task_rules",
+         "drake_pns.envs.observation"]
+
+
+def _loaded(module):
+    code = f"import sys, {module}; print(' '.join(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'pydrake'))))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return set(out.stdout.split())
+
+
+@pytest.mark.parametrize("module", DRAKE_ONLY)
+def test_drake_modules_do_not_import_torch(module):
+    assert not any(m.startswith("torch") for m in _loaded(module))
+
+
+@pytest.mark.parametrize("module", PLAIN)
+def test_shared_definitions_import_neither(module):
+    assert _loaded(module) == set()

@@ -1,0 +1,53 @@
+"""The vectorised runner: rsl_rl-style shapes, determinism across worker counts, torch-free
+workers, the reward hook, auto-reset."""
+
+import numpy as np
+import torch
+
+from drake_pns.config import EnvConfig, VecEnvConfig
+from drake_pns.envs.vec_env import VecEnv
+
+
+def _rollout(env, steps=30):
+    obs, _ = env.reset()
+    out = [obs.clone()]
+    g = torch.Generator().manual_seed(0)
+    for _ in range(steps):
+        a = torch.rand((env.num_envs, 2), generator=g) * 2 - 1
+        obs, r, d, extras = env.step(a)
+        out.append(obs.clone())
+    return torch.stack(out)
+
+
+def test_shapes_and_determinism_across_worker_counts():
+    cfg = VecEnvConfig(env=EnvConfig(task="striking", horizon_steps=12), num_envs=4, seed=11)
+    with VecEnv(cfg, processes=False) as env:
+        a = _rollout(env)
+        assert a.shape == (31, 4, 5) and a.dtype == torch.float32
+        obs, r, d, extras = env.step(torch.zeros(4, 2))
+        assert extras["properties"].shape == (4, 6) and extras["goal"].shape == (4, 2)
+        assert r.shape == (4,) and d.shape == (4,) and extras["time_outs"].shape == (4,)
+    with VecEnv(VecEnvConfig(env=cfg.env, num_envs=4, num_workers=2, seed=11)) as env:
+        b = _rollout(env)
+        modules = env.worker_modules()
+    torch.testing.assert_close(a, b)  # same seed, 1 in-process batch vs 2 worker processes
+    assert not any(m == "torch" or m.startswith("torch.") for m in modules)
+
+
+def test_auto_reset_and_reward_hook():
+    seen = {}
+
+    def hook(obs, rewards, dones, extras):
+        seen["props"] = extras["stepped_properties"]
+        return rewards + 1.0
+
+    cfg = VecEnvConfig(env=EnvConfig(task="striking", horizon_steps=3), num_envs=2, seed=0)
+    with VecEnv(cfg, processes=False, reward_hook=hook) as env:
+        _, first = env.reset()
+        for _ in range(3):
+            obs, r, d, extras = env.step(torch.zeros(2, 2))
+        assert d.all() and extras["time_outs"].all()
+        torch.testing.assert_close(r, torch.ones(2))  # hook added 1 to reward 0
+        torch.testing.assert_close(seen["props"].float(), first["properties"])
+        assert not torch.equal(extras["properties"], first["properties"])  # new episodes drawn
+        assert np.all(extras["episode_length"].numpy() == 3)
