@@ -19,7 +19,7 @@ class EnvConfig:
     """One training environment (Striking or Edge Pushing)."""
 
     task: str = "striking"
-    """'striking' or 'edge_pushing'."""
+    """'striking', 'edge_pushing' or 'cartpole' (CartPole ignores the object/pusher fields)."""
     randomize_initial_state: bool = False
     """Perturb the object and pusher start so the task policy can start from scenes perturbed
     by exploration."""
@@ -37,8 +37,10 @@ class EnvConfig:
     """Episode length in control steps; 0 uses the task's default (300)."""
 
     def __post_init__(self):
-        if self.task not in ("striking", "edge_pushing"):
-            raise ConfigError(f"EnvConfig.task: unknown task {self.task!r}; use striking or edge_pushing")
+        if self.task not in ("striking", "edge_pushing", "cartpole"):
+            raise ConfigError(
+                f"EnvConfig.task: unknown task {self.task!r}; use striking, edge_pushing or cartpole"
+            )
         for name in ("object_xy_noise", "object_yaw_range", "pusher_xy_noise"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"EnvConfig.{name} must be >= 0, got {getattr(self, name)}")

@@ -51,3 +51,12 @@ def test_auto_reset_and_reward_hook():
         torch.testing.assert_close(seen["props"].float(), first["properties"])
         assert not torch.equal(extras["properties"], first["properties"])  # new episodes drawn
         assert np.all(extras["episode_length"].numpy() == 3)
+
+
+def test_cartpole_runs_in_the_vectorised_runner():
+    cfg = VecEnvConfig(env=EnvConfig(task="cartpole"), num_envs=3, seed=0)
+    with VecEnv(cfg, processes=False) as env:
+        obs, extras = env.reset()
+        assert obs.shape == (3, 4) and extras["properties"].shape == (3, 4)
+        obs, r, d, extras = env.step(torch.zeros(3, 1))
+        assert r.shape == (3,) and torch.all(r == 1.0)  # alive bonus on the first step

@@ -58,12 +58,9 @@ class VecEnv:
                 self._expect(c, "ready")
         else:
             self._local = [EnvBatch(config, a, b) for a, b in self.ranges]
-        probe = self._local[0].envs[0] if self._local else None
-        from drake_pns.envs.observation import OBS_DIM
-
-        self.num_obs = probe.obs_dim if probe else OBS_DIM
-        self.num_actions = 2
-        self.max_episode_length = (config.env.horizon_steps or 300)
+        dims = {"cartpole": (4, 1)}
+        self.num_obs, self.num_actions = dims.get(config.env.task, (5, 2))
+        self.max_episode_length = config.env.horizon_steps or 300
         self._obs = None
         self.extras = {}
 

@@ -7,6 +7,17 @@ import numpy as np
 
 from drake_pns.envs.drake_env import ManipulationEnv
 
+NO_GOAL = np.zeros(0)
+
+
+def make_env(env_config):
+    """The single environment for a task (EnvConfig)."""
+    if env_config.task == "cartpole":
+        from drake_pns.envs.cartpole import CartPoleEnv
+
+        return CartPoleEnv(observation_noise=env_config.observation_noise)
+    return ManipulationEnv(env_config)
+
 
 def env_rngs(seed, num_envs):
     """One Generator per environment, from the one seed; independent of the worker count."""
@@ -16,7 +27,7 @@ def env_rngs(seed, num_envs):
 class EnvBatch:
     """Environments [start, stop) of a VecEnv, stepped in this process."""
 
-    def __init__(self, config, start, stop, make_env=ManipulationEnv):
+    def __init__(self, config, start, stop):
         self.envs = [make_env(config.env) for _ in range(start, stop)]
         self.rngs = env_rngs(config.seed, config.num_envs)[start:stop]
         self.episode_steps = np.zeros(len(self.envs), dtype=np.int64)
@@ -29,12 +40,13 @@ class EnvBatch:
     def privileged(self):
         return {
             "properties": np.stack([e.properties for e in self.envs]),
-            "goal": np.stack([e.target for e in self.envs]),
+            "goal": np.stack([getattr(e, "target", NO_GOAL) for e in self.envs]),
         }
 
     def step(self, actions):
         n = len(self.envs)
         obs = np.zeros((n, self.envs[0].obs_dim))
+        actions = np.asarray(actions).reshape(n, self.envs[0].action_dim)
         out = {k: np.zeros(n, dtype=dt) for k, dt in (
             ("reward", float), ("done", bool), ("time_out", bool), ("success", bool),
             ("failure", bool), ("diverged", bool), ("episode_length", np.int64))}

@@ -504,7 +504,7 @@ def check_strike_speed(task="striking", speeds=(0.5, 1.0, 1.5, 1.7, 2.0), lanes=
     rows = []
     for y in lanes:
         q_start = SolveTipIK(diffik.controller_plant, diffik.controller_plant.CreateDefaultContext(),
-                             _controller_handles(diffik), [ws.x_min, y, diffik.tip_height],
+                             controller_handles(diffik), [ws.x_min, y, diffik.tip_height],
                              diffik.q_nominal)
         for v in speeds:
             diagram.SetDefaultContext(root)
@@ -550,7 +550,7 @@ def _lane_set(ws, lanes):
     return tuple(float(y) for y in lanes)
 
 
-def _controller_handles(diffik):
+def controller_handles(diffik):
     """IiwaHandles of the diff-IK controller plant (for IK on the arm-only plant)."""
     cp = diffik.controller_plant
     (model,) = [cp.GetModelInstanceByName("iiwa14")]

@@ -4,9 +4,10 @@ Drake's point and hydroelastic contact take a Hunt-Crossley dissipation d [s/m];
 coefficient of restitution e it produces depends on d, the time step, the stiffness, the impact
 speed and the mass. We measure e(d) for each scene with the impact the task uses (a
 velocity-commanded pusher striking a resting object, e = -(relative normal velocity after
-separation) / (relative normal velocity before contact)), average it over the task's strike
-speeds and masses, and invert the monotone map. The realisable range of e is what the map
-covers; `pns check-physics` reports it and the worst error over the speed/mass grid.
+separation) / (relative normal velocity before contact)) over the task's strike speeds, masses
+and three impact phases, take the middle of the spread at each d (minimax), and invert the
+monotone map. The realisable range of e is what the map covers; `pns check-physics` reports it
+and the worst error over the speed/mass/phase grid.
 """
 
 from dataclasses import dataclass, field
@@ -24,7 +25,7 @@ CALIBRATION_FILE = MODELS_DIR / "calibration" / "restitution.json"
 # The hydroelastic scene at 2 ms is well behaved down to d = 0.
 DISSIPATION_GRIDS = {
     "training": (6.5, 8.0, 9.0, 10.0, 11.5, 13.0, 15.0, 17.0, 20.0, 25.0, 40.0),
-    "hifi": (0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.5, 8.0, 10.0, 13.0, 17.0, 25.0, 40.0),
+    "hifi": (0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.5, 8.0, 10.0, 13.0, 17.0, 25.0, 40.0, 70.0, 120.0),
 }  # [s/m]
 CARRY_TIME = 0.15  # still in contact this long after touching: the object is carried, e = 0 [s]
 # Impact speeds each task uses [m/s]: Striking strikes at 0.5-1.2 m/s (layout.py); Edge
@@ -48,7 +49,7 @@ class RestitutionMap:
     """Monotone map between restitution e and dissipation d for one scene."""
 
     dissipations: list  # increasing [s/m]
-    restitutions: list  # mean measured e at each d (non-increasing after monotone fit)
+    restitutions: list  # mid-spread measured e at each d (made non-increasing)
     meta: dict = field(default_factory=dict)
 
     @property
@@ -119,14 +120,16 @@ def calibrate(sim, pset, *, dissipations=None, speeds=None, masses=MASSES):
                     props[pset.index("restitution")] = pset.low[pset.index("restitution")]
                     sim.restitution_map = _FixedDissipation(d)
                     table[i, j, k, a] = measure_restitution(sim, props, v, approach=gap)
-    mean = table.mean(axis=(1, 2, 3))
-    # Enforce monotonicity (e non-increasing in d) so the map is invertible.
-    mono = np.minimum.accumulate(np.clip(mean, 0.0, None))
+    # The map takes, at each d, the middle of the measured spread (minimax: it minimises the
+    # worst error over speeds, masses and impact phases), made non-increasing in d so it inverts.
+    lo, hi = table.min(axis=(1, 2, 3)), table.max(axis=(1, 2, 3))
+    centre = 0.5 * (lo + hi)
+    mono = np.minimum.accumulate(np.clip(centre, 0.0, None))
     meta = {
         "time_step_s": sim.time_step,
         "speeds_m_per_s": list(speeds),
         "masses_kg": list(masses),
-        "max_abs_error_per_d": np.abs(table - mean[:, None, None, None]).max(axis=(1, 2, 3)).round(4).tolist(),
+        "max_abs_error_per_d": np.abs(table - mono[:, None, None, None]).max(axis=(1, 2, 3)).round(4).tolist(),
     }
     return RestitutionMap(list(map(float, dissipations)), list(map(float, mono)), meta), table
 
@@ -169,6 +172,9 @@ def calibrate_all(tasks=("striking", "edge_pushing"), fidelities=("training", "h
     from drake_pns.scene.sim import SceneSim
 
     maps = {}
+    if CALIBRATION_FILE.is_file():  # keep the scenes not re-calibrated now
+        for key in json.loads(CALIBRATION_FILE.read_text()):
+            maps[key] = load_restitution_map(*key.split("/"))
     for task in tasks:
         for fidelity in fidelities:
             sim = SceneSim(task, fidelity, restitution_map=_FixedDissipation(0.0))

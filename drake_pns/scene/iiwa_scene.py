@@ -1,0 +1,63 @@
+"""The high-fidelity scene with the arm: table, free object, the iiwa with its pusher,
+hydroelastic contact (compliant object, rigid table and pusher), SAP (lagged) at 2 ms, and the
+planar-velocity command path through differential IK (iiwa.py)."""
+
+from dataclasses import dataclass
+
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+
+from drake_pns import layout
+from drake_pns.scene import models
+from drake_pns.scene.hifi import HIFI_TIME_STEP
+from drake_pns.scene.iiwa import AddIiwaWithPusher, AddPlanarDiffIK, iiwa_base_pose
+from drake_pns.scene.training import AddObject, AddTable
+
+DIFF_IK_PERIOD = 0.005  # [s]; the 24 Hz pusher command is held across 8-9 diff-IK steps
+
+
+@dataclass
+class ArmPusherHandles:
+    """The arm seen as 'the pusher' by property application (apply.py) and the checks."""
+
+    model_instance: object
+    body: object
+    geometries: tuple
+
+
+@dataclass
+class IiwaScene:
+    task: str
+    plant: object
+    scene_graph: object
+    object: object  # ObjectHandles
+    pusher: ArmPusherHandles
+    iiwa: object  # IiwaHandles
+    diff_ik: object  # PlanarDiffIKHandles (reset(root_context, q0) puts the arm at q0)
+    time_step: float
+
+
+def AddIiwaScene(builder, task, *, time_step=HIFI_TIME_STEP, X_WBase=None):
+    """Returns (scene, the pusher-velocity command input port (vx, vy) [m/s])."""
+    if task not in models.OBJECT_MODELS:
+        raise ValueError(f"unknown manipulation task {task!r}; known: {', '.join(models.OBJECT_MODELS)}")
+    plant, scene_graph = AddMultibodyPlant(
+        MultibodyPlantConfig(
+            time_step=time_step,
+            contact_model="hydroelastic_with_fallback",
+            discrete_contact_approximation="lagged",
+        ),
+        builder,
+    )
+    parser = models.MakeParser(plant)
+    AddTable(plant, parser)
+    obj = AddObject(plant, parser, task, planar=False, feet=False)
+    arm = AddIiwaWithPusher(plant, parser, iiwa_base_pose(task) if X_WBase is None else X_WBase)
+    plant.Finalize()
+    obj.contact_geometries = obj.support_geometries = tuple(plant.GetCollisionGeometriesForBody(obj.body))
+    obj.table_geometries = tuple(plant.GetCollisionGeometriesForBody(plant.GetBodyByName("table_top")))
+    pusher = ArmPusherHandles(arm.model_instance, arm.pusher_body,
+                              tuple(plant.GetCollisionGeometriesForBody(arm.pusher_body)))
+    diff_ik = AddPlanarDiffIK(builder, plant, arm, control_dt=DIFF_IK_PERIOD,
+                              workspace=layout.LAYOUTS[task].pusher_workspace)
+    scene = IiwaScene(task, plant, scene_graph, obj, pusher, arm, diff_ik, time_step)
+    return scene, diff_ik.command_input
