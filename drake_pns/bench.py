@@ -11,7 +11,31 @@ from drake_pns.config import EnvConfig, VecEnvConfig
 from drake_pns.envs.scripted import scripted_action
 
 
-def bench_vec_env(task, num_envs, num_workers, steps, seed=0):
+def bench_vec_env(task, num_envs, num_workers, steps, seed=0, chunk=24):
+    """The vectorised environment driven by the scripted policy inside the workers, in
+    rollout chunks of `chunk` steps (as an on-policy learner collects them)."""
+    from drake_pns.envs.scripted import ScriptedPolicy
+    from drake_pns.envs.vec_env import VecEnv
+
+    cfg = VecEnvConfig(env=EnvConfig(task=task), num_envs=num_envs, num_workers=num_workers, seed=seed)
+    policy = ScriptedPolicy(task)
+    episodes = successes = 0
+    with VecEnv(cfg) as env:
+        env.reset()
+        start = time.perf_counter()
+        for _ in range(steps // chunk):
+            traj = env.rollout(policy, chunk)
+            episodes += int(traj["done"].sum())
+            successes += int(traj["success"].sum())
+        elapsed = time.perf_counter() - start
+        workers = len(env.ranges)
+    return {"env_steps_per_s": num_envs * (steps // chunk) * chunk / elapsed, "episodes": episodes,
+            "successes": successes, "num_envs": num_envs, "num_workers": workers}
+
+
+def bench_vec_env_lockstep(task, num_envs, num_workers, steps, seed=0):
+    """The same through the per-step VecEnv.step API (one message per worker per step, the
+    scripted policy in the learner process)."""
     import torch
 
     from drake_pns.envs.vec_env import VecEnv
@@ -20,19 +44,14 @@ def bench_vec_env(task, num_envs, num_workers, steps, seed=0):
     with VecEnv(cfg) as env:
         obs, extras = env.reset()
         t = np.zeros(num_envs)
-        episodes = successes = contacts = 0
         start = time.perf_counter()
         for _ in range(steps):
             a = scripted_action(task, obs.numpy().astype(float), extras["goal"].numpy(), t)
             obs, _, dones, extras = env.step(torch.as_tensor(a))
-            d = dones.numpy()
             t += 1.0 / 24.0
-            t[d] = 0.0
-            episodes += int(d.sum())
-            successes += int(extras["success"].sum())
+            t[dones.numpy()] = 0.0
         elapsed = time.perf_counter() - start
-    return {"env_steps_per_s": num_envs * steps / elapsed, "episodes": episodes, "successes": successes,
-            "num_envs": num_envs, "num_workers": len(env.ranges)}
+    return {"env_steps_per_s": num_envs * steps / elapsed}
 
 
 def bench_single(task, fidelity, steps, seed=0):
@@ -57,12 +76,14 @@ def bench_single(task, fidelity, steps, seed=0):
     return {"env_steps_per_s": steps / elapsed, "episodes": episodes, "time_step_s": env.sim.time_step}
 
 
-def bench_env(task="striking", num_envs=128, num_workers=0, steps=300, baseline_steps=240):
+def bench_env(task="striking", num_envs=128, num_workers=0, steps=288, baseline_steps=240):
     vec = bench_vec_env(task, num_envs, num_workers, steps)
+    lockstep = bench_vec_env_lockstep(task, num_envs, num_workers, steps // 2)
     base = bench_single(task, "hifi", baseline_steps)
     return {
         "task": task,
         "env_steps_per_s": vec["env_steps_per_s"],
+        "lockstep_env_steps_per_s": lockstep["env_steps_per_s"],
         "baseline_env_steps_per_s": base["env_steps_per_s"],
         "ratio": vec["env_steps_per_s"] / base["env_steps_per_s"],
         "num_envs": vec["num_envs"],

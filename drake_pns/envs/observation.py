@@ -26,20 +26,33 @@ def true_observation(object_xy_yaw, pusher_xy):
 
 
 class ObservationNoise:
-    """Step-wise plus episodic Gaussian noise; `enabled=False` returns the true observation."""
+    """Step-wise plus episodic Gaussian noise; `enabled=False` returns the true observation.
+
+    Step noise is drawn from the episode's Generator in blocks of BLOCK rows (one numpy call per
+    block instead of one per step); the sequence is as deterministic as per-step draws."""
+
+    BLOCK = 64
 
     def __init__(self, step_sigma=STEP_SIGMA, episode_sigma=EPISODE_SIGMA, enabled=True):
         self.step_sigma = np.asarray(step_sigma, dtype=float)
         self.episode_sigma = np.asarray(episode_sigma, dtype=float)
         self.enabled = enabled
         self.offset = np.zeros_like(self.step_sigma)
+        self._block = np.zeros((0, self.step_sigma.size))
+        self._next = 0
 
     def reset(self, rng):
+        self._block = np.zeros((0, self.step_sigma.size))
+        self._next = 0
         self.offset = rng.standard_normal(self.episode_sigma.shape) * self.episode_sigma if self.enabled else 0.0 * self.offset
 
     def __call__(self, rng, obs):
         if not self.enabled:
             return obs.copy()
-        noisy = obs + self.offset + rng.standard_normal(obs.shape) * self.step_sigma
+        if self._next >= len(self._block):
+            self._block = rng.standard_normal((self.BLOCK, self.step_sigma.size)) * self.step_sigma + self.offset
+            self._next = 0
+        noisy = obs + self._block[self._next]
+        self._next += 1
         noisy[2] = wrap_angle(noisy[2])
         return noisy

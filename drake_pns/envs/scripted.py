@@ -35,3 +35,13 @@ def scripted_action(task, obs, goal, t):
     if task == "edge_pushing":
         v = np.clip(v, -0.4, 0.4)
     return v / L.max_pusher_speed
+
+
+class ScriptedPolicy:
+    """Picklable numpy policy for VecEnv.rollout: policy(obs, goal, t) -> actions."""
+
+    def __init__(self, task):
+        self.task = task
+
+    def __call__(self, obs, goal, t):
+        return scripted_action(self.task, obs, goal, t)

@@ -15,6 +15,8 @@ Contract:
 - ``reward_hook(obs, rewards, dones, extras) -> rewards``: set by the learner (e.g. the
   estimator's exploration reward); called in the learner process after every step.
 - Deterministic for a given seed, whatever the worker count (one Generator per environment).
+- ``rollout(policy, steps)`` runs a numpy policy inside the workers for a whole chunk (no
+  per-step barrier); the throughput benchmark uses it with the scripted policy.
 """
 
 import multiprocessing as mp
@@ -111,6 +113,14 @@ class VecEnv:
         if self.reward_hook is not None:
             rewards = self.reward_hook(self._obs, rewards, dones, self.extras)
         return self._obs, rewards, dones, self.extras
+
+    def rollout(self, policy, steps):
+        """Run `steps` control steps with a picklable numpy `policy` inside the workers (one
+        message per worker for the whole chunk instead of one per step; see
+        EnvBatch.rollout). Returns numpy arrays of shape (steps, num_envs, ...). The
+        environments continue from where step()/rollout() left them."""
+        results = self._broadcast("rollout", [(policy, steps)] * len(self.ranges))
+        return {k: np.concatenate([r[k] for r in results], axis=1) for k in results[0]}
 
     def worker_modules(self):
         """sys.modules of the first worker (to check that workers never import torch)."""

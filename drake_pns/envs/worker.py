@@ -35,6 +35,7 @@ class EnvBatch:
     def reset(self):
         obs = np.stack([e.reset(r) for e, r in zip(self.envs, self.rngs)])
         self.episode_steps[:] = 0
+        self._last_obs = obs
         return obs, self.privileged()
 
     def privileged(self):
@@ -67,7 +68,26 @@ class EnvBatch:
         out["stepped_properties"] = stepped["properties"]
         out["stepped_goal"] = stepped["goal"]
         out.update(self.privileged())
+        self._last_obs = obs
         return obs, out
+
+    def rollout(self, request):
+        """Run `steps` control steps with a numpy policy inside this process (no message per
+        step). request = (policy, steps); policy(obs (n, obs_dim), goal (n, g), t (n,) [s])
+        -> actions (n, action_dim). Returns stacked arrays of shape (steps, n, ...)."""
+        policy, steps = request
+        obs = self._last_obs if getattr(self, "_last_obs", None) is not None else self.reset()[0]
+        dt = self.envs[0].control_dt
+        traj = {"obs": [], "actions": [], "reward": [], "done": [], "success": [], "failure": [], "diverged": []}
+        for _ in range(steps):
+            goal = np.stack([getattr(e, "target", NO_GOAL) for e in self.envs])
+            actions = policy(obs, goal, self.episode_steps * dt)
+            traj["obs"].append(obs)
+            traj["actions"].append(actions)
+            obs, out = self.step(actions)
+            for k in ("reward", "done", "success", "failure", "diverged"):
+                traj[k].append(out[k])
+        return {k: np.stack(v) for k, v in traj.items()}
 
 
 def worker_main(conn, config, start, stop):
@@ -86,6 +106,8 @@ def worker_main(conn, config, start, stop):
                 conn.send(("ok", batch.reset()))
             elif cmd == "step":
                 conn.send(("ok", batch.step(payload)))
+            elif cmd == "rollout":
+                conn.send(("ok", batch.rollout(payload)))
             elif cmd == "modules":
                 import sys
 

@@ -8,6 +8,7 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
 
 from drake_pns.scene.apply import ApplyObjectProperties
 from drake_pns.scene.hifi import AddHydroelasticScene
@@ -29,7 +30,10 @@ class SceneSim:
         builder = DiagramBuilder()
         kwargs = {} if time_step is None else {"time_step": time_step}
         self.scene, command = SCENE_BUILDERS[fidelity](builder, task, **kwargs)
-        builder.ExportInput(command, "pusher_velocity")
+        # The command comes from a ConstantVectorSource whose value is a Context parameter:
+        # setting it costs ~3 us, a FixValue'd input port ~6-13 us (measured), once per step.
+        source = builder.AddNamedSystem("pusher_velocity_command_source", ConstantVectorSource(np.zeros(2)))
+        builder.Connect(source.get_output_port(), command)
         self.visualizer = None
         if meshcat is not None:
             from drake_pns.scene.visualization import AddMeshcatVisualization
@@ -40,8 +44,8 @@ class SceneSim:
         self.simulator = Simulator(self.diagram, self.context)
         self.plant = self.scene.plant
         self.plant_context = self.plant.GetMyMutableContextFromRoot(self.context)
-        self.command_port = self.diagram.get_input_port(0)
-        self._command = self.command_port.FixValue(self.context, np.zeros(2))
+        self._source = source
+        self._source_context = source.GetMyMutableContextFromRoot(self.context)
         self.task, self.fidelity = task, fidelity
         obj, pusher = self.scene.object, self.scene.pusher
         self._planar = obj.planar_joint is not None
@@ -72,7 +76,6 @@ class SceneSim:
         pusher.x_joint.set_translation(self.plant_context, pusher_xy[0])
         pusher.y_joint.set_translation(self.plant_context, pusher_xy[1])
         self._x = None
-        self._command = self.command_port.FixValue(self.context, np.zeros(2))
         self.context.SetTime(0.0)
         self.simulator.Initialize()
         self._x = None
@@ -110,8 +113,8 @@ class SceneSim:
             )
 
     def command(self, v_xy):
-        # GetMutableData() marks dependents out of date; cheaper than a new FixValue.
-        self._command.GetMutableData().get_mutable_value().SetFromVector(np.asarray(v_xy, dtype=float))
+        """Hold the pusher velocity command (vx, vy) [m/s] from now on."""
+        self._source.get_mutable_source_value(self._source_context).SetFromVector(np.asarray(v_xy, dtype=float))
 
     def advance(self, dt):
         """Advance by dt [s]; raises SimulationDiverged on a Drake error or a non-finite state."""
@@ -120,7 +123,7 @@ class SceneSim:
         except RuntimeError as err:
             raise SimulationDiverged(str(err)) from err
         self._x = state = self.plant.GetPositionsAndVelocities(self.plant_context)
-        if not np.isfinite(state).all():
+        if not math.isfinite(state.sum()):
             raise SimulationDiverged(f"non-finite state at t = {self.context.get_time():.3f} s")
 
     # -- readings ----------------------------------------------------------------------------
