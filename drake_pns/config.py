@@ -59,8 +59,14 @@ class VecEnvConfig:
     """Worker processes; 0 = one per CPU core."""
     seed: int = 0
     """The one seed all environment randomness flows from."""
+    envs_per_plant: int = 4
+    """Training scenes simulated as copies in one plant (one Simulator): with TAMSI point
+    contact 4 copies cost ~30 % less per environment step than 1 (docs/PHYSICS.md). 1 gives
+    every environment its own diagram."""
 
     def __post_init__(self):
+        if self.envs_per_plant < 1:
+            raise ConfigError(f"VecEnvConfig.envs_per_plant must be >= 1, got {self.envs_per_plant}")
         if self.num_envs < 1:
             raise ConfigError(f"VecEnvConfig.num_envs must be >= 1, got {self.num_envs}")
         if self.num_workers < 0:

@@ -88,3 +88,22 @@ def test_struck_hifi_puck_stays_flat_and_turns_with_offset_com():
     tilt_offset, turn_offset = strike_tilt_and_turn(hifi, 0.7 * layout.PUCK_RADIUS, layout.STRIKING.max_pusher_speed)
     assert max(tilt, tilt_offset) < 5.0
     assert turn_offset > turn_centred + 5.0
+
+
+def test_copies_in_one_plant_are_independent():
+    from drake_pns.scene.sim import SceneGroup
+
+    group = SceneGroup("striking", "training", copies=2)
+    group.full_reset()
+    a, b = group.slots
+    a.reset_state(props(mass=0.1), (0, 0, 0), (-0.1, 0))
+    b.reset_state(props(mass=0.4), (0, 0, 0), (-0.3, 0))
+    a.command((0.5, 0.0))  # copy a pushes its puck, copy b stays still
+    for _ in range(12):
+        group.advance(1 / 24)
+    assert a.object_pose()[0] > 0.05
+    np.testing.assert_allclose(b.object_pose()[:2], 0.0, atol=1e-6)
+    np.testing.assert_allclose(b.pusher_xy(), (-0.3, 0.0), atol=1e-6)
+    ctx = group.plant_context
+    assert a.scene.object.body.get_mass(ctx) == pytest.approx(0.1)
+    assert b.scene.object.body.get_mass(ctx) == pytest.approx(0.4)

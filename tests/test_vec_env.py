@@ -20,14 +20,16 @@ def _rollout(env, steps=30):
 
 
 def test_shapes_and_determinism_across_worker_counts():
-    cfg = VecEnvConfig(env=EnvConfig(task="striking", horizon_steps=12), num_envs=4, seed=11)
+    # 8 environments as 2 plants of 4 copies: one in-process batch vs one plant per worker.
+    cfg = VecEnvConfig(env=EnvConfig(task="striking", horizon_steps=12), num_envs=8, seed=11, envs_per_plant=4)
     with VecEnv(cfg, processes=False) as env:
         a = _rollout(env)
-        assert a.shape == (31, 4, 5) and a.dtype == torch.float32
-        obs, r, d, extras = env.step(torch.zeros(4, 2))
-        assert extras["properties"].shape == (4, 6) and extras["goal"].shape == (4, 2)
-        assert r.shape == (4,) and d.shape == (4,) and extras["time_outs"].shape == (4,)
-    with VecEnv(VecEnvConfig(env=cfg.env, num_envs=4, num_workers=2, seed=11)) as env:
+        assert a.shape == (31, 8, 5) and a.dtype == torch.float32
+        obs, r, d, extras = env.step(torch.zeros(8, 2))
+        assert extras["properties"].shape == (8, 6) and extras["goal"].shape == (8, 2)
+        assert r.shape == (8,) and d.shape == (8,) and extras["time_outs"].shape == (8,)
+    with VecEnv(VecEnvConfig(env=cfg.env, num_envs=8, num_workers=2, seed=11, envs_per_plant=4)) as env:
+        assert env.ranges == [(0, 4), (4, 8)]
         b = _rollout(env)
         modules = env.worker_modules()
     torch.testing.assert_close(a, b)  # same seed, 1 in-process batch vs 2 worker processes
@@ -60,3 +62,15 @@ def test_cartpole_runs_in_the_vectorised_runner():
         assert obs.shape == (3, 4) and extras["properties"].shape == (3, 4)
         obs, r, d, extras = env.step(torch.zeros(3, 1))
         assert r.shape == (3,) and torch.all(r == 1.0)  # alive bonus on the first step
+
+
+def test_rollout_chunks_run_the_policy_in_the_workers():
+    from drake_pns.envs.scripted import ScriptedPolicy
+
+    cfg = VecEnvConfig(env=EnvConfig(task="striking"), num_envs=4, num_workers=2, seed=0, envs_per_plant=2)
+    with VecEnv(cfg) as env:
+        env.reset()
+        traj = env.rollout(ScriptedPolicy("striking"), 30)
+    assert traj["obs"].shape == (30, 4, 5) and traj["actions"].shape == (30, 4, 2)
+    # the scripted policy pokes the puck during its first 0.5 s: the puck moves
+    assert np.abs(traj["obs"][-1, :, 0] - traj["obs"][0, :, 0]).max() > 0.01

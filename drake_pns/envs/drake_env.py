@@ -25,14 +25,17 @@ class ManipulationEnv(Env):
     action_dim = 2
     obs_dim = OBS_DIM
 
-    def __init__(self, config: EnvConfig = EnvConfig(), *, fidelity="training"):
+    def __init__(self, config: EnvConfig = EnvConfig(), *, fidelity="training", slot=None):
+        """`slot`: a copy in a shared SceneGroup (vec_env groups several environments per
+        plant); None builds this environment's own one-scene SceneSim."""
         self.config = config
         self.task = config.task
         self.layout = layout.LAYOUTS[self.task]
         self.property_set = property_set(self.task)
         self.control_dt = 1.0 / self.layout.control_hz
         self.horizon_steps = config.horizon_steps or self.layout.horizon_steps
-        self.sim = SceneSim(self.task, fidelity)
+        self.sim = SceneSim(self.task, fidelity) if slot is None else slot
+        self._owns_sim = slot is None
         self.noise = ObservationNoise(enabled=config.observation_noise)
         self._rng = None
         self._properties = self.property_set.nominal()
@@ -70,7 +73,10 @@ class ManipulationEnv(Env):
                 pusher = _keep_clear(obj, pusher, L)
         self._properties = props
         self._com = (props[self.property_set.index("com_x")], props[self.property_set.index("com_y")])
-        self.sim.reset(props, obj, pusher)
+        if self._owns_sim:
+            self.sim.reset(props, obj, pusher)
+        else:
+            self.sim.reset_state(props, obj, pusher)
         self.noise.reset(rng)
         self.steps = 0
         return self.observe()
@@ -89,13 +95,23 @@ class ManipulationEnv(Env):
         return (vx, vy)
 
     def step(self, action):
-        self.sim.command(self.scale_action(action))
-        self.steps += 1
+        self.apply_action(action)
         try:
             self.sim.advance(self.control_dt)
         except SimulationDiverged as err:
-            log.warning("%s episode diverged at step %d (%s); counted as a failure", self.task, self.steps, err)
-            return StepResult(self.observe_safe(), task_rules.FAILURE_REWARD, True, False, False, True, True)
+            return self.diverged(err)
+        return self.finish_step()
+
+    # step() in two halves, for environments that share one Simulator (vec_env groups):
+    def apply_action(self, action):
+        self.sim.command(self.scale_action(action))
+        self.steps += 1
+
+    def diverged(self, err):
+        log.warning("%s episode diverged at step %d (%s); counted as a failure", self.task, self.steps, err)
+        return StepResult(self.observe_safe(), task_rules.FAILURE_REWARD, True, False, False, True, True)
+
+    def finish_step(self):
         pose = self.sim.object_pose()
         vel = self.sim.object_velocity()
         pusher = self.sim.pusher_xy()

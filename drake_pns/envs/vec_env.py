@@ -33,8 +33,10 @@ class WorkerError(RuntimeError):
     pass
 
 
-def _split(num_envs, num_workers):
-    bounds = np.linspace(0, num_envs, num_workers + 1).round().astype(int)
+def _split(num_envs, num_workers, group_size=1):
+    """Contiguous ranges of environments per worker, cut on multiples of group_size."""
+    groups = -(-num_envs // group_size)
+    bounds = (np.linspace(0, groups, num_workers + 1).round().astype(int) * group_size).clip(max=num_envs)
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
 
@@ -44,7 +46,7 @@ class VecEnv:
         self.num_envs = config.num_envs
         self.reward_hook = reward_hook
         workers = config.num_workers or os.cpu_count() or 1
-        self.ranges = _split(config.num_envs, min(workers, config.num_envs))
+        self.ranges = _split(config.num_envs, min(workers, config.num_envs), config.envs_per_plant)
         self.device = torch.device("cpu")
         self._local = None
         self._conns, self._procs = [], []

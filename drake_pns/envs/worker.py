@@ -19,6 +19,40 @@ def make_env(env_config):
     return ManipulationEnv(env_config)
 
 
+def group_bounds(start, stop, group_size):
+    """Groups of environments that share a plant: consecutive global indices, aligned to
+    multiples of group_size, so the grouping (and hence every result) does not depend on how
+    environments are split across workers."""
+    edges = sorted({start, stop, *range((start // group_size + 1) * group_size, stop, group_size)})
+    return list(zip(edges[:-1], edges[1:]))
+
+
+class _Group:
+    """Environments whose scenes are copies in one plant, stepped by one Simulator."""
+
+    def __init__(self, env_config, size):
+        from drake_pns.scene.sim import SceneGroup
+
+        self.sim = SceneGroup(env_config.task, "training", copies=size)
+        self.sim.full_reset()
+        self.envs = [ManipulationEnv(env_config, slot=slot) for slot in self.sim.slots]
+
+    def step(self, actions):
+        from drake_pns.scene.sim import SimulationDiverged
+
+        for env, a in zip(self.envs, actions):
+            env.apply_action(a)
+        try:
+            self.sim.advance(self.envs[0].control_dt)
+        except SimulationDiverged as err:
+            # One copy's failure stops the shared step: every episode of the group ends as a
+            # failure and the whole group restarts from the model defaults.
+            results = [env.diverged(err) for env in self.envs]
+            self.sim.full_reset()
+            return results
+        return [env.finish_step() for env in self.envs]
+
+
 def env_rngs(seed, num_envs):
     """One Generator per environment, from the one seed; independent of the worker count."""
     return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(num_envs)]
@@ -28,9 +62,23 @@ class EnvBatch:
     """Environments [start, stop) of a VecEnv, stepped in this process."""
 
     def __init__(self, config, start, stop):
-        self.envs = [make_env(config.env) for _ in range(start, stop)]
+        if config.env.task == "cartpole" or config.envs_per_plant == 1:
+            self.groups = None
+            self.envs = [make_env(config.env) for _ in range(start, stop)]
+        else:
+            self.groups = [_Group(config.env, b - a) for a, b in group_bounds(start, stop, config.envs_per_plant)]
+            self.envs = [env for g in self.groups for env in g.envs]
         self.rngs = env_rngs(config.seed, config.num_envs)[start:stop]
         self.episode_steps = np.zeros(len(self.envs), dtype=np.int64)
+
+    def _step_all(self, actions):
+        if self.groups is None:
+            return [env.step(a) for env, a in zip(self.envs, actions)]
+        results, i = [], 0
+        for g in self.groups:
+            results += g.step(actions[i:i + len(g.envs)])
+            i += len(g.envs)
+        return results
 
     def reset(self):
         obs = np.stack([e.reset(r) for e, r in zip(self.envs, self.rngs)])
@@ -52,8 +100,7 @@ class EnvBatch:
             ("reward", float), ("done", bool), ("time_out", bool), ("success", bool),
             ("failure", bool), ("diverged", bool), ("episode_length", np.int64))}
         stepped = self.privileged()  # properties/goal of the episodes that take this step
-        for i, (env, rng) in enumerate(zip(self.envs, self.rngs)):
-            r = env.step(actions[i])
+        for i, (env, rng, r) in enumerate(zip(self.envs, self.rngs, self._step_all(actions))):
             self.episode_steps[i] += 1
             out["reward"][i] = r.reward
             done = r.terminated or r.truncated

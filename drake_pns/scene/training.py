@@ -87,6 +87,7 @@ class TrainingScene:
     object: ObjectHandles
     pusher: PusherHandles
     time_step: float
+    origin: tuple = (0.0, 0.0)  # world (x, y) of this copy's table centre [m]
 
 
 def _foot_points(task):
@@ -110,9 +111,10 @@ def object_half_height(task):
     return 0.5 * (layout.PUCK_HEIGHT if task == "striking" else layout.BOX_SIZE[2])
 
 
-def AddTable(plant, parser):
+def AddTable(plant, parser, origin=(0.0, 0.0)):
     table = models.AddModel(parser, models.TABLE)
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("table_top", table))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("table_top", table),
+                     RigidTransform([origin[0], origin[1], 0.0]))
     return table
 
 
@@ -160,7 +162,7 @@ def AddObject(plant, parser, task, *, planar, feet):
                          FOOT_FRICTION if feet else None)
 
 
-def _finish_handles(plant, scene_graph, obj, pusher, *, point_contact=False):
+def _finish_handles(plant, scene_graph, obj, pusher, *, point_contact=False, table_instance=None):
     """Fill in geometry ids (known only after Finalize) and filter pusher-table contact. For the
     point-contact scene, also drop the hydroelastic properties (unused there, and they make
     every per-episode property change re-mesh the geometry: ~0.8 ms each) and filter the
@@ -170,7 +172,9 @@ def _finish_handles(plant, scene_graph, obj, pusher, *, point_contact=False):
     feet = tuple(g for g in obj_geoms if inspector.GetName(g).endswith(tuple(
         f"foot_{i}" for i in range(RING_COUNT))))
     shape = tuple(g for g in obj_geoms if g not in feet)
-    table = tuple(plant.GetCollisionGeometriesForBody(plant.GetBodyByName("table_top")))
+    table_body = (plant.GetBodyByName("table_top") if table_instance is None
+                  else plant.GetBodyByName("table_top", table_instance))
+    table = tuple(plant.GetCollisionGeometriesForBody(table_body))
     pusher_geoms = tuple(plant.GetCollisionGeometriesForBody(pusher.body))
     obj.contact_geometries = shape
     obj.support_geometries = feet if feet else shape
@@ -189,7 +193,7 @@ def _finish_handles(plant, scene_graph, obj, pusher, *, point_contact=False):
     scene_graph.collision_filter_manager().Apply(filters)
 
 
-def AddPusherVelocityLoop(builder, plant, pusher, time_step):
+def AddPusherVelocityLoop(builder, plant, pusher, time_step, suffix=""):
     """Explicit velocity loop u = K (v_cmd - v), K = 0.9 m/h per axis; returns the input port
     that takes the commanded pusher velocity (vx, vy) [m/s]."""
     m_x = pusher.body.default_mass() + plant.GetBodyByName("carriage", pusher.model_instance).default_mass()
@@ -199,9 +203,9 @@ def AddPusherVelocityLoop(builder, plant, pusher, time_step):
     select = np.zeros((2, nq + nv))
     select[0, nq + pusher.x_joint.velocity_start()] = -k[0]
     select[1, nq + pusher.y_joint.velocity_start()] = -k[1]
-    feedback = builder.AddNamedSystem("pusher_velocity_feedback", MatrixGain(select))
-    feedforward = builder.AddNamedSystem("pusher_velocity_gain", Gain(k))
-    total = builder.AddNamedSystem("pusher_velocity_loop", Adder(2, 2))
+    feedback = builder.AddNamedSystem("pusher_velocity_feedback" + suffix, MatrixGain(select))
+    feedforward = builder.AddNamedSystem("pusher_velocity_gain" + suffix, Gain(k))
+    total = builder.AddNamedSystem("pusher_velocity_loop" + suffix, Adder(2, 2))
     builder.Connect(plant.get_state_output_port(), feedback.get_input_port())
     builder.Connect(feedback.get_output_port(), total.get_input_port(0))
     builder.Connect(feedforward.get_output_port(), total.get_input_port(1))
@@ -209,9 +213,21 @@ def AddPusherVelocityLoop(builder, plant, pusher, time_step):
     return feedforward.get_input_port()
 
 
+COPY_SPACING = 3.0  # [m] between the tables of copies sharing one plant (they never touch)
+
+
 def AddTrainingScene(builder, task, *, time_step=TRAINING_TIME_STEP):
     """Table + object + planar pusher with the fast contact model. Returns (scene, the
     pusher-velocity command input port)."""
+    (scene, command), = AddTrainingScenes(builder, task, copies=1, time_step=time_step)
+    return scene, command
+
+
+def AddTrainingScenes(builder, task, *, copies, time_step=TRAINING_TIME_STEP):
+    """`copies` independent training scenes in ONE plant, their tables COPY_SPACING apart
+    along x. With TAMSI and point contact this is cheaper per environment than one plant each
+    (measured: 4 copies cost ~30 % less per environment step than 1; docs/PHYSICS.md), unlike
+    SAP/hydroelastic. Returns [(scene, command input port)] per copy."""
     if task not in models.OBJECT_MODELS:
         raise ValueError(f"unknown manipulation task {task!r}; known: {', '.join(models.OBJECT_MODELS)}")
     plant, scene_graph = AddMultibodyPlant(
@@ -224,10 +240,17 @@ def AddTrainingScene(builder, task, *, time_step=TRAINING_TIME_STEP):
         builder,
     )
     parser = models.MakeParser(plant)
-    AddTable(plant, parser)
-    obj = AddObject(plant, parser, task, planar=True, feet=True)
-    pusher = AddPlanarPusher(plant, parser)
+    parser.SetAutoRenaming(True)
+    parts = []
+    for i in range(copies):
+        origin = (COPY_SPACING * i, 0.0)
+        table = AddTable(plant, parser, origin)
+        parts.append((origin, table, AddObject(plant, parser, task, planar=True, feet=True),
+                      AddPlanarPusher(plant, parser)))
     plant.Finalize()
-    _finish_handles(plant, scene_graph, obj, pusher, point_contact=True)
-    command = AddPusherVelocityLoop(builder, plant, pusher, time_step)
-    return TrainingScene(task, plant, scene_graph, obj, pusher, time_step), command
+    out = []
+    for i, (origin, table, obj, pusher) in enumerate(parts):
+        _finish_handles(plant, scene_graph, obj, pusher, point_contact=True, table_instance=table)
+        command = AddPusherVelocityLoop(builder, plant, pusher, time_step, suffix="" if i == 0 else f"_{i}")
+        out.append((TrainingScene(task, plant, scene_graph, obj, pusher, time_step, origin), command))
+    return out
