@@ -11,13 +11,14 @@ from drake_pns.config import EnvConfig, VecEnvConfig
 from drake_pns.envs.scripted import scripted_action
 
 
-def bench_vec_env(task, num_envs, num_workers, steps, seed=0, chunk=24):
+def bench_vec_env(task, num_envs, num_workers, steps, seed=0, chunk=24, envs_per_plant=4):
     """The vectorised environment driven by the scripted policy inside the workers, in
     rollout chunks of `chunk` steps (as an on-policy learner collects them)."""
     from drake_pns.envs.scripted import ScriptedPolicy
     from drake_pns.envs.vec_env import VecEnv
 
-    cfg = VecEnvConfig(env=EnvConfig(task=task), num_envs=num_envs, num_workers=num_workers, seed=seed)
+    cfg = VecEnvConfig(env=EnvConfig(task=task), num_envs=num_envs, num_workers=num_workers, seed=seed,
+                       envs_per_plant=envs_per_plant)
     policy = ScriptedPolicy(task)
     episodes = successes = 0
     with VecEnv(cfg) as env:
@@ -33,14 +34,15 @@ def bench_vec_env(task, num_envs, num_workers, steps, seed=0, chunk=24):
             "successes": successes, "num_envs": num_envs, "num_workers": workers}
 
 
-def bench_vec_env_lockstep(task, num_envs, num_workers, steps, seed=0):
+def bench_vec_env_lockstep(task, num_envs, num_workers, steps, seed=0, envs_per_plant=4):
     """The same through the per-step VecEnv.step API (one message per worker per step, the
     scripted policy in the learner process)."""
     import torch
 
     from drake_pns.envs.vec_env import VecEnv
 
-    cfg = VecEnvConfig(env=EnvConfig(task=task), num_envs=num_envs, num_workers=num_workers, seed=seed)
+    cfg = VecEnvConfig(env=EnvConfig(task=task), num_envs=num_envs, num_workers=num_workers, seed=seed,
+                       envs_per_plant=envs_per_plant)
     with VecEnv(cfg) as env:
         obs, extras = env.reset()
         t = np.zeros(num_envs)
@@ -76,9 +78,9 @@ def bench_single(task, fidelity, steps, seed=0):
     return {"env_steps_per_s": steps / elapsed, "episodes": episodes, "time_step_s": env.sim.time_step}
 
 
-def bench_env(task="striking", num_envs=128, num_workers=0, steps=288, baseline_steps=240):
-    vec = bench_vec_env(task, num_envs, num_workers, steps)
-    lockstep = bench_vec_env_lockstep(task, num_envs, num_workers, steps // 2)
+def bench_env(task="striking", num_envs=128, num_workers=0, steps=288, baseline_steps=240, envs_per_plant=4):
+    vec = bench_vec_env(task, num_envs, num_workers, steps, envs_per_plant=envs_per_plant)
+    lockstep = bench_vec_env_lockstep(task, num_envs, num_workers, steps // 2, envs_per_plant=envs_per_plant)
     base = bench_single(task, "hifi", baseline_steps)
     return {
         "task": task,
@@ -87,6 +89,7 @@ def bench_env(task="striking", num_envs=128, num_workers=0, steps=288, baseline_
         "baseline_env_steps_per_s": base["env_steps_per_s"],
         "ratio": vec["env_steps_per_s"] / base["env_steps_per_s"],
         "num_envs": vec["num_envs"],
+        "envs_per_plant": envs_per_plant,
         "num_workers": vec["num_workers"],
         "episodes": vec["episodes"],
         "successes_scripted": vec["successes"],

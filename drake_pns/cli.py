@@ -37,7 +37,8 @@ def cmd_calibrate(args):
 def cmd_bench(args):
     from drake_pns.bench import bench_env
 
-    result = bench_env(args.task, num_envs=args.num_envs, num_workers=args.workers, steps=args.steps)
+    result = bench_env(args.task, num_envs=args.num_envs, num_workers=args.workers, steps=args.steps,
+                       envs_per_plant=args.envs_per_plant)
     if args.json:
         _print_json(result)
     else:
@@ -82,7 +83,8 @@ def build_parser():
     e.add_argument("--task", default="striking", choices=["striking", "edge_pushing"])
     e.add_argument("--num-envs", type=int, default=128)
     e.add_argument("--workers", type=int, default=0, help="0 = one per core")
-    e.add_argument("--steps", type=int, default=300, help="control steps per environment")
+    e.add_argument("--steps", type=int, default=288, help="control steps per environment")
+    e.add_argument("--envs-per-plant", type=int, default=4, help="training scenes per plant")
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=cmd_bench)
 

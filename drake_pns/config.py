@@ -4,8 +4,8 @@ Configs are frozen: code that receives one never mutates it; `dataclasses.replac
 changed copy. `dump_config` writes the resolved config next to every run and checkpoint.
 """
 
-from dataclasses import asdict, dataclass, fields, is_dataclass
 import typing
+from dataclasses import asdict, dataclass, fields, is_dataclass
 
 import yaml
 

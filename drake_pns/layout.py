@@ -5,8 +5,8 @@ All lengths in metres, in the world frame W whose origin is the centre of the ta
 The numbers here must agree with the SDF files in ``models/``; ``tests/test_models.py`` checks it.
 """
 
-from dataclasses import dataclass
 import math
+from dataclasses import dataclass
 
 # --- models ----------------------------------------------------------------------------------
 TABLE_SIZE = (1.6, 1.0, 0.05)  # x, y, z of the table slab [m]

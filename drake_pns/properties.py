@@ -15,8 +15,8 @@ Decisions where the paper is silent or where Drake forces a choice (see docs/DES
 - Static and dynamic friction are sampled independently, as in the paper (mu_s < mu_d occurs).
 """
 
-from dataclasses import dataclass
 import math
+from dataclasses import dataclass
 
 import numpy as np
 

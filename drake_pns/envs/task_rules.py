@@ -12,8 +12,8 @@ the pusher violates the workspace boundaries. Our reading where the paper is sil
 - Either task fails (-15) when the pusher leaves its workspace or the object leaves the region.
 """
 
-from dataclasses import dataclass
 import math
+from dataclasses import dataclass
 
 from drake_pns import layout
 

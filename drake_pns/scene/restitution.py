@@ -10,8 +10,8 @@ monotone map. The realisable range of e is what the map covers; `pns check-physi
 and the worst error over the speed/mass/phase grid.
 """
 
-from dataclasses import dataclass, field
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np

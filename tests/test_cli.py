@@ -1,0 +1,33 @@
+"""The command line: expected errors exit with code 2 and a message, and the demo runs."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from drake_pns.scene import models
+
+
+def pns(*args):
+    return subprocess.run([sys.executable, "-m", "drake_pns.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_demo_headless_json_and_html(tmp_path):
+    html = tmp_path / "replay.html"
+    out = pns("demo", "--headless", "--json", "--seed", "3", "--html", str(html))
+    assert out.returncode == 0, out.stderr
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    assert set(summary["true_properties"]) == {"static_friction", "dynamic_friction", "restitution", "mass", "com_x", "com_y"}
+    assert summary["sim_time_s"] > 0 and summary["realtime_factor"] > 0
+    assert html.stat().st_size > 100_000 and "<html" in html.read_text()[:2000].lower()
+
+
+def test_unknown_subcommand_is_a_usage_error():
+    assert pns("juggle").returncode == 2
+
+
+def test_missing_model_file_is_a_clear_error(monkeypatch, tmp_path):
+    monkeypatch.setattr(models, "MODELS_DIR", tmp_path)
+    with pytest.raises(models.ModelFileError, match="puck.sdf is missing"):
+        models.model_path(models.PUCK)
