@@ -20,11 +20,10 @@ HIFI_TIME_STEP = 0.002  # [s]; 1/48 s and 1/100 s tip a struck free puck (DRAKE_
 PUSHER_DAMPING_GAIN = 5000.0  # implicit PD velocity gain of the planar pusher [N s/m]
 
 
-def AddHydroelasticScene(builder, task, *, time_step=HIFI_TIME_STEP):
-    """Table + free object + planar pusher, hydroelastic contact. Returns (scene, the
-    pusher-velocity command input port (vx, vy) [m/s])."""
-    if task not in models.OBJECT_MODELS:
-        raise ValueError(f"unknown manipulation task {task!r}; known: {', '.join(models.OBJECT_MODELS)}")
+def AddHifiPlant(builder, task, time_step):
+    """The high-fidelity plant (hydroelastic, SAP lagged) with the table and the free object;
+    shared by the planar-pusher scene here and the iiwa scene (iiwa_scene.py)."""
+    models.require_manipulation_task(task)
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(
             time_step=time_step,
@@ -36,7 +35,13 @@ def AddHydroelasticScene(builder, task, *, time_step=HIFI_TIME_STEP):
     )
     parser = models.MakeParser(plant)
     AddTable(plant, parser)
-    obj = AddObject(plant, parser, task, planar=False, feet=False)
+    return plant, scene_graph, parser, AddObject(plant, parser, task, planar=False, feet=False)
+
+
+def AddHydroelasticScene(builder, task, *, time_step=HIFI_TIME_STEP):
+    """Table + free object + planar pusher, hydroelastic contact. Returns (scene, the
+    pusher-velocity command input port (vx, vy) [m/s])."""
+    plant, scene_graph, parser, obj = AddHifiPlant(builder, task, time_step)
     pusher = AddPlanarPusher(plant, parser)
     for name in ("pusher_x", "pusher_y"):
         actuator = plant.GetJointActuatorByName(name, pusher.model_instance)

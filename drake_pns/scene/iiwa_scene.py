@@ -4,13 +4,9 @@ planar-velocity command path through differential IK (iiwa.py)."""
 
 from dataclasses import dataclass
 
-from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-
 from drake_pns import layout
-from drake_pns.scene import models
-from drake_pns.scene.hifi import HIFI_TIME_STEP
+from drake_pns.scene.hifi import HIFI_TIME_STEP, AddHifiPlant
 from drake_pns.scene.iiwa import AddIiwaWithPusher, AddPlanarDiffIK, iiwa_base_pose
-from drake_pns.scene.training import AddObject, AddTable
 
 DIFF_IK_PERIOD = 0.005  # [s]; the 24 Hz pusher command is held across 8-9 diff-IK steps
 
@@ -38,19 +34,7 @@ class IiwaScene:
 
 def AddIiwaScene(builder, task, *, time_step=HIFI_TIME_STEP, X_WBase=None):
     """Returns (scene, the pusher-velocity command input port (vx, vy) [m/s])."""
-    if task not in models.OBJECT_MODELS:
-        raise ValueError(f"unknown manipulation task {task!r}; known: {', '.join(models.OBJECT_MODELS)}")
-    plant, scene_graph = AddMultibodyPlant(
-        MultibodyPlantConfig(
-            time_step=time_step,
-            contact_model="hydroelastic_with_fallback",
-            discrete_contact_approximation="lagged",
-        ),
-        builder,
-    )
-    parser = models.MakeParser(plant)
-    AddTable(plant, parser)
-    obj = AddObject(plant, parser, task, planar=False, feet=False)
+    plant, scene_graph, parser, obj = AddHifiPlant(builder, task, time_step)
     arm = AddIiwaWithPusher(plant, parser, iiwa_base_pose(task) if X_WBase is None else X_WBase)
     plant.Finalize()
     obj.contact_geometries = obj.support_geometries = tuple(plant.GetCollisionGeometriesForBody(obj.body))

@@ -19,6 +19,12 @@ class ModelFileError(FileNotFoundError):
     """A model file the scene needs is missing."""
 
 
+def require_manipulation_task(task):
+    """Raise a clear ValueError for a task without an object model."""
+    if task not in OBJECT_MODELS:
+        raise ValueError(f"unknown manipulation task {task!r}; known: {', '.join(OBJECT_MODELS)}")
+
+
 def model_path(name):
     path = MODELS_DIR / name
     if not path.is_file():

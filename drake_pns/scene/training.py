@@ -228,8 +228,7 @@ def AddTrainingScenes(builder, task, *, copies, time_step=TRAINING_TIME_STEP):
     along x. With TAMSI and point contact this is cheaper per environment than one plant each
     (measured: 4 copies cost ~30 % less per environment step than 1; docs/PHYSICS.md), unlike
     SAP/hydroelastic. Returns [(scene, command input port)] per copy."""
-    if task not in models.OBJECT_MODELS:
-        raise ValueError(f"unknown manipulation task {task!r}; known: {', '.join(models.OBJECT_MODELS)}")
+    models.require_manipulation_task(task)
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(
             time_step=time_step,

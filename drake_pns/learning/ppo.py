@@ -1,0 +1,110 @@
+"""PPO for the task and exploration policies (torch only).
+
+Why our own PPO and not rsl_rl's runner: our policies read inputs rsl_rl's models do not
+assemble (a 5-step observation history plus privileged properties and goal; an LSTM explorer
+whose reward comes from an estimator trained on the same rollouts), and rsl_rl 5 pulls
+tensordict, onnx and GitPython. The algorithm follows rsl_rl's `algorithms/ppo.py`: clipped
+surrogate, clipped value loss, global gradient-norm clipping and its adaptive-KL learning-rate
+schedule (the learning notes found a fixed rate with zero entropy collapsing late).
+
+Shapes: T rollout steps, N environments. Tensors are float32 on the CPU.
+"""
+
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """The paper's Table of PPO hyperparameters where it gives them."""
+
+    learning_rate: float = 3e-4
+    """Initial Adam learning rate (paper)."""
+    num_epochs: int = 8
+    """Passes over each rollout (paper)."""
+    minibatch_size: int = 4096
+    """Samples per gradient step (paper: batch size 4096)."""
+    gamma: float = 0.99
+    lam: float = 0.95
+    clip: float = 0.2
+    entropy_coef: float = 0.0
+    value_coef: float = 1.0
+    max_grad_norm: float = 1.0
+    desired_kl: float = 0.01
+    """Adaptive schedule: the rate is divided by 1.5 above 2x and multiplied by 1.5 below half of
+    this KL (rsl_rl); 0 keeps the rate fixed."""
+
+
+def compute_gae(rewards, values, dones, time_outs, last_values, gamma, lam):
+    """Generalised advantage estimation.
+
+    rewards, values, dones, time_outs: (T, N); last_values: (N,) the value of the observation
+    after the last step. A time-out is not a real termination: its reward is bootstrapped with
+    gamma * V(s_T) (approximated by the value of the state that timed out, as rsl_rl does) and
+    the trace is cut there like any episode end. Returns (advantages, returns), each (T, N).
+    """
+    T = rewards.shape[0]
+    rewards = rewards + gamma * values * time_outs.float()
+    advantages = torch.zeros_like(rewards)
+    next_adv = torch.zeros_like(last_values)
+    next_value = last_values
+    for t in reversed(range(T)):
+        not_done = 1.0 - dones[t].float()
+        delta = rewards[t] + gamma * next_value * not_done - values[t]
+        next_adv = delta + gamma * lam * not_done * next_adv
+        advantages[t] = next_adv
+        next_value = values[t]
+    return advantages, advantages + values
+
+
+def ppo_update(evaluate, parameters, optimizer, batch, config: PPOConfig, generator=None):
+    """One PPO update over a flattened rollout.
+
+    evaluate(indices) -> (log_prob (B,), entropy (B,), value (B,), mean (B, A), std (B, A)) for the
+    samples at `indices` (the caller holds the inputs). batch: dict with 'actions', 'log_prob',
+    'values', 'returns', 'advantages', 'mean', 'std' over S samples. Returns mean statistics and
+    the (possibly adapted) learning rate.
+    """
+    S = batch["advantages"].shape[0]
+    adv = batch["advantages"]
+    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    stats = {"surrogate": 0.0, "value": 0.0, "entropy": 0.0, "kl": 0.0}
+    updates = 0
+    lr = optimizer.param_groups[0]["lr"]
+    for _ in range(config.num_epochs):
+        order = torch.randperm(S, generator=generator)
+        for start in range(0, S, config.minibatch_size):
+            idx = order[start:start + config.minibatch_size]
+            log_prob, entropy, value, mean, std = evaluate(idx)
+            with torch.no_grad():
+                kl = _gaussian_kl(batch["mean"][idx], batch["std"][idx], mean, std).mean()
+            if config.desired_kl > 0:
+                if kl > 2.0 * config.desired_kl:
+                    lr = max(1e-5, lr / 1.5)
+                elif 0.0 < kl < 0.5 * config.desired_kl:
+                    lr = min(1e-2, lr * 1.5)
+                for group in optimizer.param_groups:
+                    group["lr"] = lr
+            ratio = torch.exp(log_prob - batch["log_prob"][idx])
+            a = adv[idx]
+            surrogate = torch.max(-a * ratio, -a * ratio.clamp(1 - config.clip, 1 + config.clip)).mean()
+            v_old, ret = batch["values"][idx], batch["returns"][idx]
+            v_clipped = v_old + (value - v_old).clamp(-config.clip, config.clip)
+            value_loss = torch.max((value - ret) ** 2, (v_clipped - ret) ** 2).mean()
+            loss = surrogate + config.value_coef * value_loss - config.entropy_coef * entropy.mean()
+            optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(parameters, config.max_grad_norm)
+            optimizer.step()
+            stats["surrogate"] += surrogate.item()
+            stats["value"] += value_loss.item()
+            stats["entropy"] += entropy.mean().item()
+            stats["kl"] += kl.item()
+            updates += 1
+    return {k: v / max(updates, 1) for k, v in stats.items()} | {"learning_rate": lr}
+
+
+def _gaussian_kl(mu0, std0, mu1, std1):
+    """KL(N0 || N1) of diagonal Gaussians, summed over the last axis."""
+    return (torch.log(std1 / std0) + (std0**2 + (mu0 - mu1) ** 2) / (2.0 * std1**2) - 0.5).sum(-1)

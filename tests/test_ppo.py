@@ -1,0 +1,50 @@
+import torch
+
+from drake_pns.learning.ppo import PPOConfig, compute_gae, ppo_update
+
+
+def test_gae_on_three_steps_by_hand():
+    g, lam = 0.9, 0.5
+    r = torch.tensor([[1.0], [0.0], [2.0]])
+    v = torch.tensor([[0.5], [0.4], [0.3]])
+    done = torch.tensor([[False], [False], [True]])
+    tout = torch.zeros_like(done)
+    adv, ret = compute_gae(r, v, done, tout, torch.tensor([9.0]), g, lam)
+    d2 = 2.0 - 0.3  # terminal: no bootstrap from last_values
+    d1 = 0.0 + g * 0.3 - 0.4
+    d0 = 1.0 + g * 0.4 - 0.5
+    a2, a1 = d2, d1 + g * lam * d2
+    a0 = d0 + g * lam * a1
+    torch.testing.assert_close(adv[:, 0], torch.tensor([a0, a1, a2]))
+    torch.testing.assert_close(ret, adv + v)
+
+
+def test_time_out_bootstraps_with_the_state_value():
+    r = torch.tensor([[1.0]])
+    v = torch.tensor([[2.0]])
+    adv, _ = compute_gae(r, v, torch.tensor([[True]]), torch.tensor([[True]]), torch.tensor([0.0]), 0.9, 1.0)
+    # reward becomes 1 + 0.9 * 2; no bootstrap through the done: advantage = 2.8 - 2
+    torch.testing.assert_close(adv, torch.tensor([[0.8]]))
+
+
+def test_ppo_update_moves_the_policy_towards_advantageous_actions():
+    torch.manual_seed(0)
+    mu = torch.nn.Parameter(torch.zeros(1))
+    log_std = torch.nn.Parameter(torch.zeros(1))
+    S = 512
+    actions = torch.randn(S, 1)
+    adv = actions[:, 0].clone()  # larger actions were better
+    with torch.no_grad():
+        dist = torch.distributions.Normal(mu, log_std.exp())
+        old_lp = dist.log_prob(actions).sum(-1)
+    batch = {"actions": actions, "log_prob": old_lp, "values": torch.zeros(S), "returns": torch.zeros(S),
+             "advantages": adv, "mean": torch.zeros(S, 1), "std": torch.ones(S, 1)}
+
+    def evaluate(idx):
+        d = torch.distributions.Normal(mu.expand(len(idx), 1), log_std.exp().expand(len(idx), 1))
+        return d.log_prob(actions[idx]).sum(-1), d.entropy().sum(-1), torch.zeros(len(idx)), d.mean, d.stddev
+
+    opt = torch.optim.Adam([mu, log_std], lr=1e-2)
+    stats = ppo_update(evaluate, [mu, log_std], opt, batch, PPOConfig(minibatch_size=128, num_epochs=4))
+    assert mu.item() > 0.02
+    assert stats["kl"] >= 0.0 and 1e-5 <= stats["learning_rate"] <= 1e-2
