@@ -1,0 +1,282 @@
+"""The two PPO policies of the paper (appendix "Training setup"), torch only.
+
+Shapes at every seam (N = environments, T = time steps, H = history length, D = obs_dim,
+P = properties, G = goal dim, A = action dim):
+
+- ``TaskPolicyNet`` (privileged task policy pi_task): reads the last H = 5 observations stacked
+  ``obs_stack`` (N, H, D) newest first, the *normalised* property vector ``props`` (N, P) in
+  [-1, 1] (``PropertySet.normalize``; the estimator's mean lives in the same space, so the
+  deployed diagram feeds the estimate straight in) and the goal (N, G) [m]. Observation and goal
+  normalisation constants are buffers of the module (saved in its state_dict), so deployment
+  cannot drift from training. Actor 256-128-64 Tanh + linear head -> Gaussian mean (N, A),
+  unbounded: the environment clips actions to [-1, 1]. State-independent log-std (A,).
+  Critic: same hidden sizes, output (N,).
+- ``ExplorationPolicyNet`` (pi_exp): obs (N, D) -> LSTM(128) -> 256-64 Tanh -> linear (A) for the
+  actor; a *separate* LSTM(128) -> 256-64 Tanh -> linear (1) for the critic (as rsl_rl's
+  ``ActorCriticRecurrent``): the value loss then never reshapes the actor's memory, and the two
+  memories can be reset and truncated alike. The hidden state is passed explicitly (never kept
+  in the module) so that a Drake LeafSystem can keep it in its Context and cloned contexts
+  behave; ``reset_hidden`` zeroes it where an episode ended.
+
+Done convention (as ``drake_pns.envs.vec_env``): ``dones[t]`` marks that the step taken at t
+ended the episode, so ``obs[t + 1]`` is the first observation of a new one; recurrent state is
+reset *after* step t, and the history stack is refilled with ``obs[t + 1]``.
+"""
+
+import math
+
+import torch
+from torch import nn
+
+HISTORY_LENGTH = 5  # stacked observations of the task policy, s_t ... s_{t-4} (paper)
+TASK_HIDDEN = (256, 128, 64)
+EXPLORATION_LSTM = 128
+EXPLORATION_HIDDEN = (256, 64)
+
+
+# -- shared helpers (also used by the estimator) ------------------------------------------------
+class Normalizer(nn.Module):
+    """(x - mean) / std with constant buffers of shape (dim,); saved in the state_dict."""
+
+    def __init__(self, dim, mean=None, std=None):
+        super().__init__()
+        mean = torch.zeros(dim) if mean is None else torch.as_tensor(mean, dtype=torch.float32)
+        std = torch.ones(dim) if std is None else torch.as_tensor(std, dtype=torch.float32)
+        if mean.shape != (dim,) or std.shape != (dim,):
+            raise ValueError(
+                f"normaliser expects mean/std of shape ({dim},), got {tuple(mean.shape)}, {tuple(std.shape)}"
+            )
+        if not torch.all(std > 0):
+            raise ValueError(f"normaliser std must be > 0, got {std.tolist()}")
+        self.register_buffer("mean", mean.clone().float())
+        self.register_buffer("std", std.clone().float())
+
+    def forward(self, x):
+        return (x - self.mean) / self.std
+
+
+def mlp(in_dim, hidden, out_dim, out_gain):
+    """Linear-Tanh stack with orthogonal init (gain sqrt 2 hidden, `out_gain` for the head)."""
+    layers, d = [], in_dim
+    for h in hidden:
+        lin = nn.Linear(d, h)
+        nn.init.orthogonal_(lin.weight, math.sqrt(2.0))
+        nn.init.zeros_(lin.bias)
+        layers += [lin, nn.Tanh()]
+        d = h
+    head = nn.Linear(d, out_dim)
+    nn.init.orthogonal_(head.weight, out_gain)
+    nn.init.zeros_(head.bias)
+    return nn.Sequential(*layers, head)
+
+
+def reset_where(x, done, batch_dim):
+    """Zero the entries of `x` whose batch index is done; `done` (N,) bool. Not in place."""
+    shape = [1] * x.dim()
+    shape[batch_dim] = done.shape[0]
+    return x * (~done.bool()).to(x.dtype).reshape(shape)
+
+
+def _gaussian(mean, log_std):
+    return torch.distributions.Normal(mean, log_std.exp().expand_as(mean), validate_args=False)
+
+
+# -- observation history -----------------------------------------------------------------------
+def push_history(history, obs, reset):
+    """history (N, H, D) newest first, obs (N, D), reset (N,) bool -> new history (N, H, D).
+
+    Where `reset`, every slot is filled with `obs` (the first observation of the new episode),
+    so the policy never sees observations of the previous episode."""
+    shifted = torch.cat([obs.unsqueeze(1), history[:, :-1]], dim=1)
+    filled = obs.unsqueeze(1).expand_as(history)
+    return torch.where(reset.bool()[:, None, None], filled, shifted)
+
+
+class ObservationHistory:
+    """Batched stack of the last `length` observations per environment, newest first.
+
+    ``reset(obs)`` fills every slot of every environment; ``push(obs, dones)`` takes the
+    (obs, dones) pair the vectorised env returned (obs is the new episode's first observation
+    where done) and returns the stack (N, H, D)."""
+
+    def __init__(self, num_envs, obs_dim, length=HISTORY_LENGTH, device=None):
+        self.stack = torch.zeros(num_envs, length, obs_dim, device=device)
+
+    def reset(self, obs):
+        self.stack = obs.unsqueeze(1).expand_as(self.stack).clone()
+        return self.stack
+
+    def push(self, obs, dones):
+        self.stack = push_history(self.stack, obs, dones)
+        return self.stack
+
+
+# -- privileged task policy --------------------------------------------------------------------
+class TaskPolicyNet(nn.Module):
+    """pi_task(a | s_t..s_{t-4}, phi*, g): Gaussian actor and value critic. Shapes in the module doc."""
+
+    def __init__(
+        self,
+        *,
+        obs_dim,
+        num_props,
+        action_dim=2,
+        goal_dim=2,
+        history=HISTORY_LENGTH,
+        obs_mean=None,
+        obs_std=None,
+        goal_mean=None,
+        goal_std=None,
+        init_std=1.0,
+    ):
+        super().__init__()
+        self.hparams = dict(
+            obs_dim=obs_dim,
+            num_props=num_props,
+            action_dim=action_dim,
+            goal_dim=goal_dim,
+            history=history,
+            init_std=init_std,
+        )
+        self.obs_norm = Normalizer(obs_dim, obs_mean, obs_std)
+        self.goal_norm = Normalizer(goal_dim, goal_mean, goal_std)
+        in_dim = history * obs_dim + num_props + goal_dim
+        self.actor = mlp(in_dim, TASK_HIDDEN, action_dim, out_gain=0.01)
+        self.critic = mlp(in_dim, TASK_HIDDEN, 1, out_gain=1.0)
+        self.log_std = nn.Parameter(torch.full((action_dim,), math.log(init_std)))
+
+    def features(self, obs_stack, props, goal):
+        """(N, H, D), (N, P), (N, G) -> normalised flat input (N, H*D + P + G)."""
+        h, d = self.hparams["history"], self.hparams["obs_dim"]
+        if obs_stack.shape[-2:] != (h, d):
+            raise ValueError(f"obs_stack must be (N, {h}, {d}), got {tuple(obs_stack.shape)}")
+        parts = [self.obs_norm(obs_stack).flatten(1), props]
+        if self.hparams["goal_dim"]:
+            parts.append(self.goal_norm(goal))
+        return torch.cat(parts, dim=-1)
+
+    def distribution(self, obs_stack, props, goal):
+        return _gaussian(self.actor(self.features(obs_stack, props, goal)), self.log_std)
+
+    def act(self, obs_stack, props, goal, deterministic=False):
+        """-> action (N, A) (unclipped), log_prob (N,) of that action."""
+        dist = self.distribution(obs_stack, props, goal)
+        action = dist.mean if deterministic else dist.sample()
+        return action, dist.log_prob(action).sum(-1)
+
+    def forward(self, obs_stack, props, goal):
+        """-> action mean (N, A), std (N, A), value (N,) in one pass (PPO's adaptive-KL needs mean/std)."""
+        x = self.features(obs_stack, props, goal)
+        mean = self.actor(x)
+        return mean, self.log_std.exp().expand_as(mean), self.critic(x).squeeze(-1)
+
+    def evaluate(self, obs_stack, props, goal, actions):
+        """-> log_prob (N,), entropy (N,), value (N,) for PPO's update."""
+        mean, _, value = self(obs_stack, props, goal)
+        dist = _gaussian(mean, self.log_std)
+        return dist.log_prob(actions).sum(-1), dist.entropy().sum(-1), value
+
+    def value(self, obs_stack, props, goal):
+        """-> value (N,)."""
+        return self.critic(self.features(obs_stack, props, goal)).squeeze(-1)
+
+
+# -- recurrent exploration policy --------------------------------------------------------------
+class _RecurrentHead(nn.Module):
+    """LSTM(1 layer) then a Tanh MLP; hidden state (h, c), each (1, N, hidden)."""
+
+    def __init__(self, in_dim, lstm_size, hidden, out_dim, out_gain):
+        super().__init__()
+        self.lstm = nn.LSTM(in_dim, lstm_size)
+        self.mlp = mlp(lstm_size, hidden, out_dim, out_gain)
+
+    def step(self, x, hc):
+        out, hc = self.lstm(x.unsqueeze(0), hc)
+        return self.mlp(out.squeeze(0)), hc
+
+    def sequence(self, x, dones, hc):
+        """x (T, N, in), dones (T, N) -> out (T, N, out); state reset after each done step."""
+        if not dones[:-1].any():  # no reset inside the chunk: one cuDNN/MKL call
+            out, _ = self.lstm(x, hc)
+            return self.mlp(out)
+        outs = []
+        for t in range(x.shape[0]):
+            out, hc = self.lstm(x[t : t + 1], hc)
+            outs.append(out)
+            hc = tuple(reset_where(s, dones[t], 1) for s in hc)
+        return self.mlp(torch.cat(outs, 0))
+
+
+class ExplorationPolicyNet(nn.Module):
+    """pi_exp(a | s_<=t): LSTM actor and separate LSTM critic. Shapes in the module doc.
+
+    hidden = (h_actor, c_actor, h_critic, c_critic), each (1, N, 128)."""
+
+    def __init__(
+        self,
+        *,
+        obs_dim,
+        action_dim=2,
+        obs_mean=None,
+        obs_std=None,
+        init_std=1.0,
+        lstm_size=EXPLORATION_LSTM,
+        hidden=EXPLORATION_HIDDEN,
+    ):
+        super().__init__()
+        self.hparams = dict(
+            obs_dim=obs_dim,
+            action_dim=action_dim,
+            init_std=init_std,
+            lstm_size=lstm_size,
+            hidden=list(hidden),
+        )
+        self.obs_norm = Normalizer(obs_dim, obs_mean, obs_std)
+        self.actor = _RecurrentHead(obs_dim, lstm_size, hidden, action_dim, out_gain=0.01)
+        self.critic = _RecurrentHead(obs_dim, lstm_size, hidden, 1, out_gain=1.0)
+        self.log_std = nn.Parameter(torch.full((action_dim,), math.log(init_std)))
+
+    def initial_hidden(self, num_envs):
+        z = torch.zeros(1, num_envs, self.hparams["lstm_size"], device=self.log_std.device)
+        return (z, z.clone(), z.clone(), z.clone())
+
+    @staticmethod
+    def reset_hidden(hidden, done_mask):
+        """Zero the hidden state of environments whose episode ended; done_mask (N,) bool."""
+        return tuple(reset_where(s, done_mask, 1) for s in hidden)
+
+    @staticmethod
+    def detach_hidden(hidden):
+        """Cut the graph between PPO rollouts (truncated BPTT)."""
+        return tuple(s.detach() for s in hidden)
+
+    def act(self, obs, hidden, deterministic=False):
+        """obs (N, D) -> action (N, A) (unclipped), log_prob (N,), value (N,), new hidden.
+
+        Both memories advance, so the rollout stores one hidden state per step for PPO."""
+        x = self.obs_norm(obs)
+        mean, hc_a = self.actor.step(x, hidden[:2])
+        value, hc_c = self.critic.step(x, hidden[2:])
+        dist = _gaussian(mean, self.log_std)
+        action = dist.mean if deterministic else dist.sample()
+        return action, dist.log_prob(action).sum(-1), value.squeeze(-1), (*hc_a, *hc_c)
+
+    def forward(self, obs, dones, hidden):
+        """Sequence pass: obs (T, N, D), dones (T, N) bool (step t ended the episode), hidden = the
+        state before obs[0] -> action mean (T, N, A), std (T, N, A), value (T, N)."""
+        x = self.obs_norm(obs)
+        mean = self.actor.sequence(x, dones, hidden[:2])
+        value = self.critic.sequence(x, dones, hidden[2:])
+        return mean, self.log_std.exp().expand_as(mean), value.squeeze(-1)
+
+    def evaluate(self, obs, dones, actions, hidden):
+        """Sequence evaluation for PPO: as ``forward`` plus actions (T, N, A) -> log_prob (T, N),
+        entropy (T, N), value (T, N)."""
+        mean, _, value = self(obs, dones, hidden)
+        dist = _gaussian(mean, self.log_std)
+        return dist.log_prob(actions).sum(-1), dist.entropy().sum(-1), value
+
+    def value(self, obs, hidden):
+        """obs (N, D) -> value (N,) without advancing the state (bootstrap at rollout end)."""
+        value, _ = self.critic.step(self.obs_norm(obs), hidden[2:])
+        return value.squeeze(-1)

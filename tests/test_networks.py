@@ -1,0 +1,156 @@
+"""Task and exploration policies: shapes, log-prob consistency, history and hidden-state resets."""
+
+import math
+
+import pytest
+import torch
+
+from drake_pns.envs.observation import OBS_DIM
+from drake_pns.learning.networks import (
+    HISTORY_LENGTH,
+    ExplorationPolicyNet,
+    ObservationHistory,
+    TaskPolicyNet,
+    push_history,
+)
+
+N, P, A = 4, 6, 2
+
+
+def _task_inputs(n=N):
+    torch.manual_seed(0)
+    return torch.randn(n, HISTORY_LENGTH, OBS_DIM), torch.rand(n, P) * 2 - 1, torch.randn(n, 2)
+
+
+def _task_net(**kw):
+    torch.manual_seed(0)
+    return TaskPolicyNet(obs_dim=OBS_DIM, num_props=P, action_dim=A, **kw)
+
+
+def test_task_policy_shapes_and_layers():
+    net = _task_net()
+    obs, props, goal = _task_inputs()
+    action, log_prob = net.act(obs, props, goal)
+    assert action.shape == (N, A) and log_prob.shape == (N,)
+    log_prob2, entropy, value = net.evaluate(obs, props, goal, action)
+    assert entropy.shape == value.shape == (N,)
+    assert net.value(obs, props, goal).shape == (N,)
+    sizes = [m.out_features for m in net.actor if isinstance(m, torch.nn.Linear)]
+    assert sizes == [256, 128, 64, A]
+    assert [m.out_features for m in net.critic if isinstance(m, torch.nn.Linear)] == [256, 128, 64, 1]
+    assert net.actor[0].in_features == HISTORY_LENGTH * OBS_DIM + P + 2
+    with pytest.raises(ValueError, match="obs_stack"):
+        net.act(obs[:, :3], props, goal)
+
+
+def test_task_policy_log_prob_consistent_with_evaluate_and_gaussian():
+    net = _task_net(init_std=0.5)
+    obs, props, goal = _task_inputs()
+    action, log_prob = net.act(obs, props, goal)
+    log_prob2, entropy, _ = net.evaluate(obs, props, goal, action)
+    assert torch.allclose(log_prob, log_prob2)
+    mean, _ = net.act(obs, props, goal, deterministic=True)
+    std = 0.5
+    by_hand = (-0.5 * ((action - mean) / std) ** 2 - math.log(std) - 0.5 * math.log(2 * math.pi)).sum(-1)
+    assert torch.allclose(log_prob, by_hand, atol=1e-5)
+    assert torch.allclose(entropy, torch.full((N,), A * (0.5 + 0.5 * math.log(2 * math.pi) + math.log(std))))
+    fwd_mean, fwd_std, fwd_value = net(obs, props, goal)
+    assert torch.equal(fwd_mean, mean) and torch.allclose(fwd_std, torch.full((N, A), std))
+    assert torch.equal(fwd_value, net.value(obs, props, goal))
+
+
+def test_task_policy_normalisation_buffers_in_state_dict():
+    mean, std = torch.arange(OBS_DIM, dtype=torch.float32), torch.full((OBS_DIM,), 2.0)
+    net = _task_net(obs_mean=mean, obs_std=std, goal_mean=[1.0, 0.0], goal_std=[0.1, 0.1])
+    sd = net.state_dict()
+    assert torch.equal(sd["obs_norm.mean"], mean) and torch.equal(
+        sd["goal_norm.std"], torch.tensor([0.1, 0.1])
+    )
+    # shifting the inputs by the mean and scaling by std gives the same output as the plain net
+    plain = _task_net()
+    obs, props, goal = _task_inputs()
+    a, _ = plain.act(obs, props, goal, deterministic=True)
+    b, _ = net.act(obs * std + mean, props, goal * 0.1 + torch.tensor([1.0, 0.0]), deterministic=True)
+    assert torch.allclose(a, b, atol=1e-5)
+    reloaded = _task_net()
+    reloaded.load_state_dict(sd)
+    assert torch.equal(reloaded.obs_norm.mean, mean)
+
+
+def test_history_push_and_reset_fill():
+    hist = ObservationHistory(2, 1, length=3)
+    assert hist.reset(torch.tensor([[1.0], [10.0]]))[:, :, 0].tolist() == [[1, 1, 1], [10, 10, 10]]
+    hist.push(torch.tensor([[2.0], [20.0]]), torch.tensor([False, False]))
+    stack = hist.push(torch.tensor([[3.0], [30.0]]), torch.tensor([False, True]))
+    # env 0: newest first; env 1: its episode ended, the new first observation fills the stack
+    assert stack[:, :, 0].tolist() == [[3, 2, 1], [30, 30, 30]]
+    stack = hist.push(torch.tensor([[4.0], [40.0]]), torch.tensor([False, False]))
+    assert stack[:, :, 0].tolist() == [[4, 3, 2], [40, 30, 30]]
+    assert push_history(stack, torch.zeros(2, 1), torch.zeros(2, dtype=torch.bool)).shape == (2, 3, 1)
+
+
+def _exp_net():
+    torch.manual_seed(0)
+    return ExplorationPolicyNet(obs_dim=OBS_DIM, action_dim=A, init_std=0.3)
+
+
+def test_exploration_policy_shapes_and_separate_memories():
+    net = _exp_net()
+    hidden = net.initial_hidden(N)
+    assert len(hidden) == 4 and all(h.shape == (1, N, 128) for h in hidden)
+    action, log_prob, value, hidden = net.act(torch.randn(N, OBS_DIM), hidden)
+    assert action.shape == (N, A) and log_prob.shape == value.shape == (N,)
+    assert net.actor.lstm is not net.critic.lstm
+    assert [m.out_features for m in net.actor.mlp if isinstance(m, torch.nn.Linear)] == [256, 64, A]
+    assert net.value(torch.randn(N, OBS_DIM), hidden).shape == (N,)
+
+
+def test_exploration_reset_hidden_equals_fresh():
+    net = _exp_net()
+    hidden = net.initial_hidden(3)
+    for _ in range(3):
+        *_, hidden = net.act(torch.randn(3, OBS_DIM), hidden)
+    done = torch.tensor([False, True, False])
+    hidden = net.reset_hidden(hidden, done)
+    obs = torch.randn(3, OBS_DIM)
+    a, _, v, _ = net.act(obs, hidden, deterministic=True)
+    a0, _, v0, _ = net.act(obs, net.initial_hidden(3), deterministic=True)
+    assert torch.allclose(a[1], a0[1]) and torch.allclose(v[1], v0[1])
+    assert not torch.allclose(v[0], v0[0])
+
+
+@pytest.mark.parametrize("with_dones", [False, True])
+def test_exploration_sequence_evaluate_equals_stepping(with_dones):
+    net = _exp_net()
+    t_len, n = 7, 3
+    torch.manual_seed(2)
+    obs = torch.randn(t_len, n, OBS_DIM)
+    dones = torch.zeros(t_len, n, dtype=torch.bool)
+    if with_dones:
+        dones[1, 0] = dones[4, 2] = dones[5, 2] = True
+    hidden = net.initial_hidden(n)
+    *_, hidden = net.act(torch.randn(n, OBS_DIM), hidden)  # the rollout starts mid-episode
+    h0 = hidden
+    actions, log_probs, values = [], [], []
+    for t in range(t_len):
+        a, lp, v, hidden = net.act(obs[t], hidden)
+        actions.append(a)
+        log_probs.append(lp)
+        values.append(v)
+        hidden = net.reset_hidden(hidden, dones[t])
+    lp_seq, ent_seq, v_seq = net.evaluate(obs, dones, torch.stack(actions), h0)
+    mean, std, v_fwd = net(obs, dones, h0)
+    assert mean.shape == std.shape == (t_len, n, A) and torch.allclose(std, torch.full_like(std, 0.3))
+    assert torch.equal(v_fwd, v_seq)
+    assert lp_seq.shape == ent_seq.shape == v_seq.shape == (t_len, n)
+    assert torch.allclose(lp_seq, torch.stack(log_probs), atol=1e-5)
+    assert torch.allclose(v_seq, torch.stack(values), atol=1e-5)
+
+
+def test_exploration_gradients_flow_through_time():
+    net = _exp_net()
+    obs = torch.randn(5, 2, OBS_DIM, requires_grad=True)
+    dones = torch.zeros(5, 2, dtype=torch.bool)
+    _, _, v = net.evaluate(obs, dones, torch.zeros(5, 2, A), net.initial_hidden(2))
+    v[-1].sum().backward()
+    assert obs.grad[0].abs().sum() > 0  # the last value depends on the first observation
