@@ -18,7 +18,17 @@ DRAKE_ONLY = [
     "drake_pns.envs.worker",
 ]
 PLAIN = ["drake_pns.properties", "drake_pns.layout", "drake_pns.config", "drake_pns.envs.task_rules",
-         "drake_pns.envs.observation"]
+         "drake_pns.envs.observation", "drake_pns.sensitivity", "drake_pns.uncertainty",
+         "drake_pns.switching"]
+
+
+TORCH_ONLY = [
+    "drake_pns.learning",
+    "drake_pns.learning.networks",
+    "drake_pns.learning.estimator",
+    "drake_pns.learning.checkpoints",
+    "drake_pns.learning.ppo",
+]
 
 
 def _loaded(module):
@@ -35,3 +45,10 @@ def test_drake_modules_do_not_import_torch(module):
 @pytest.mark.parametrize("module", PLAIN)
 def test_shared_definitions_import_neither(module):
     assert _loaded(module) == set()
+
+
+@pytest.mark.parametrize("module", TORCH_ONLY)
+def test_learning_modules_do_not_import_pydrake(module):
+    loaded = _loaded(module)
+    assert "torch" in loaded or module == "drake_pns.learning"
+    assert not any(m.startswith("pydrake") for m in loaded)

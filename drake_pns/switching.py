@@ -1,0 +1,91 @@
+"""The switch from exploration to the task policy (paper, "Uncertainty-Based Policy Switching"):
+the one definition of the rule, used by evaluation and by the deployed switcher LeafSystem.
+numpy only.
+
+Rule: switch once EVERY property's uncertainty is strictly below its threshold, or once the
+exploration time reaches the cap. The switch latches: the task policy runs on the estimate held
+at the switch, and the robot never returns to exploration within an episode. A NaN uncertainty
+compares as "not below", so only the time cap can end exploration then.
+
+Units: ``uncertainty`` and ``thresholds`` share units (normalised std, drake_pns.uncertainty);
+``t`` and ``time_cap`` are seconds since the episode began (any one unit works if both share it).
+"""
+
+import math
+
+import numpy as np
+
+EXPLORE = "explore"
+TASK = "task"
+BY_UNCERTAINTY = "uncertainty"
+BY_TIME_CAP = "time_cap"
+
+
+def _all_below(uncertainty, thresholds):
+    """(...,) True where every property (last axis) is strictly below its threshold."""
+    u, th = np.asarray(uncertainty, dtype=float), np.asarray(thresholds, dtype=float)
+    if th.ndim != 1 or u.shape[-1:] != th.shape:
+        raise ValueError(f"uncertainty (..., P) and thresholds (P,) disagree: {u.shape} vs {th.shape}")
+    return np.all(u < th, axis=-1)
+
+
+def _cap(time_cap):
+    return math.inf if time_cap is None else float(time_cap)
+
+
+def switch_mask(uncertainty, thresholds, t, time_cap):
+    """(N,) bool: the rule for N states. uncertainty (N, P), thresholds (P,), t (N,) [s]."""
+    u, t = np.asarray(uncertainty, dtype=float), np.asarray(t, dtype=float)
+    if u.ndim != 2 or t.shape != (u.shape[0],):
+        raise ValueError(f"need uncertainty (N, P) and t (N,); got {u.shape}, {t.shape}")
+    return _all_below(u, thresholds) | (t >= _cap(time_cap))
+
+
+def switch_reason(uncertainty, thresholds, t, time_cap):
+    """Why the rule fires for one state: "uncertainty", "time_cap" or None (keep exploring).
+    When both hold, "uncertainty" wins: the estimate was good enough on its own."""
+    if np.ndim(uncertainty) != 1:
+        raise ValueError(f"uncertainty must be (P,), got shape {np.shape(uncertainty)}")
+    if _all_below(uncertainty, thresholds).item():
+        return BY_UNCERTAINTY
+    if t >= _cap(time_cap):
+        return BY_TIME_CAP
+    return None
+
+
+def should_switch(uncertainty, thresholds, t, time_cap):
+    """True when the rule fires: uncertainty (P,), thresholds (P,), t and time_cap [s]
+    (time_cap None: no cap)."""
+    return switch_reason(uncertainty, thresholds, t, time_cap) is not None
+
+
+class Switcher:
+    """One episode's mode: explore until the rule fires, then task with the latched estimate.
+
+    thresholds (P,) [uncertainty units]; time_cap [s] or None. Call reset() at every episode start.
+    """
+
+    def __init__(self, thresholds, time_cap):
+        self.thresholds = np.asarray(thresholds, dtype=float).copy()
+        self.time_cap = time_cap
+        self.reset()
+
+    def reset(self):
+        self.mode = EXPLORE
+        self.switch_time = None  # [s]
+        self.reason = None  # BY_UNCERTAINTY or BY_TIME_CAP once switched
+        self.estimate = None  # (P,) latched at the switch
+        self._last_t = -math.inf
+
+    def update(self, t, estimate, uncertainty):
+        """Feed one step (t [s], estimate (P,), uncertainty (P,)); returns the mode after it."""
+        if t < self._last_t:
+            raise ValueError(f"time went back from {self._last_t:g} to {t:g}; call reset() per episode")
+        self._last_t = t
+        if self.mode == TASK:  # latched: later estimates do not matter
+            return self.mode
+        reason = switch_reason(uncertainty, self.thresholds, t, self.time_cap)
+        if reason is not None:
+            self.mode, self.reason, self.switch_time = TASK, reason, float(t)
+            self.estimate = np.array(estimate, dtype=float)  # a copy: the caller may reuse its buffer
+        return self.mode

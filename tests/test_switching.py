@@ -1,0 +1,66 @@
+"""drake_pns.switching: the one switch rule, the latching Switcher, the vectorised mask."""
+
+import numpy as np
+import pytest
+
+from drake_pns.switching import Switcher, should_switch, switch_mask
+
+TH = np.array([0.05, 0.02])
+CAP = 5.0  # [s]
+
+
+def test_switch_only_when_every_property_is_below():
+    assert should_switch([0.04, 0.01], TH, 0.0, CAP)
+    assert not should_switch([0.04, 0.03], TH, 0.0, CAP)
+    assert not should_switch([0.06, 0.01], TH, 0.0, CAP)
+    assert not should_switch([0.05, 0.01], TH, 0.0, CAP)  # strictly below
+    assert not should_switch([np.nan, 0.01], TH, 0.0, CAP)
+
+
+def test_time_cap_forces_the_switch():
+    assert not should_switch([1.0, 1.0], TH, 4.99, CAP)
+    assert should_switch([1.0, 1.0], TH, 5.0, CAP)
+    assert not should_switch([1.0, 1.0], TH, 1e9, None)  # no cap
+
+
+def test_shapes_are_checked():
+    with pytest.raises(ValueError):
+        should_switch([0.01, 0.01, 0.01], TH, 0.0, CAP)
+
+
+def test_switcher_latches_the_switch_time_estimate_and_never_switches_back():
+    s = Switcher(TH, CAP)
+    assert s.update(0.0, np.array([0.1, 0.2]), np.array([0.1, 0.1])) == "explore"
+    estimate = np.array([0.3, -0.4])
+    assert s.update(0.5, estimate, np.array([0.01, 0.01])) == "task"
+    estimate[:] = 9.0  # the caller reuses its buffer
+    assert s.update(1.0, np.array([0.9, 0.9]), np.array([1.0, 1.0])) == "task"  # uncertain again
+    np.testing.assert_array_equal(s.estimate, [0.3, -0.4])
+    assert (s.switch_time, s.reason) == (0.5, "uncertainty")
+
+
+def test_switcher_time_cap_and_reset():
+    s = Switcher(TH, CAP)
+    for t in np.arange(0.0, 5.0, 0.5):
+        assert s.update(t, np.zeros(2), np.ones(2)) == "explore"
+    assert s.update(5.0, np.ones(2), np.ones(2)) == "task"
+    assert (s.switch_time, s.reason) == (5.0, "time_cap")
+    s.reset()
+    assert (s.mode, s.switch_time, s.reason, s.estimate) == ("explore", None, None, None)
+    assert s.update(0.0, np.zeros(2), np.ones(2)) == "explore"
+
+
+def test_switcher_rejects_time_going_back():
+    s = Switcher(TH, CAP)
+    s.update(1.0, np.zeros(2), np.ones(2))
+    with pytest.raises(ValueError, match="reset"):
+        s.update(0.5, np.zeros(2), np.ones(2))
+
+
+def test_switch_mask_agrees_with_should_switch():
+    rng = np.random.default_rng(0)
+    u = rng.uniform(0.0, 0.08, size=(200, 2))
+    t = rng.uniform(0.0, 6.0, size=200)
+    mask = switch_mask(u, TH, t, CAP)
+    assert mask.shape == (200,) and 0 < mask.sum() < 200
+    assert list(mask) == [should_switch(ui, TH, ti, CAP) for ui, ti in zip(u, t)]
