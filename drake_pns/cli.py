@@ -65,6 +65,37 @@ def cmd_demo(args):
     return 0
 
 
+def cmd_train(args):
+    import dataclasses
+
+    from tqdm import tqdm
+
+    from drake_pns.config import load_config
+    from drake_pns.training.task_policy import TaskPolicyConfig, train_task_policy
+
+    if args.stage != "task_policy":
+        print(f"pns: error: stage {args.stage!r} is not implemented yet (available: task_policy)", file=sys.stderr)
+        return 2
+    config = load_config(TaskPolicyConfig, args.config) if args.config else TaskPolicyConfig()
+    env = dataclasses.replace(config.vec.env, task=args.task)
+    config = dataclasses.replace(config, vec=dataclasses.replace(config.vec, env=env, seed=args.seed))
+    if args.total_steps:
+        config = dataclasses.replace(config, total_env_steps=args.total_steps)
+    run_dir = args.run_dir or f"runs/{args.task}/task_policy"
+    bar = tqdm(total=config.total_env_steps, unit="step", unit_scale=True, desc="task policy")
+
+    def progress(done, total, info):
+        bar.n = done
+        bar.set_postfix(success=f"{info['success_rate_window']:.2f}", lr=f"{info['learning_rate']:.1e}")
+        bar.refresh()
+
+    summary = train_task_policy(config, run_dir, resume=args.resume, progress=progress,
+                                log=lambda m: print(m, file=sys.stderr))
+    bar.close()
+    print(json.dumps(summary))
+    return 0
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="pns", description="Poke and Strike on Drake")
     sub = p.add_subparsers(dest="command", required=True)
@@ -87,6 +118,16 @@ def build_parser():
     e.add_argument("--envs-per-plant", type=int, default=4, help="training scenes per plant")
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=cmd_bench)
+
+    t = sub.add_parser("train", help="train a stage of the pipeline into a run folder")
+    t.add_argument("--task", default="striking", choices=["striking", "edge_pushing"])
+    t.add_argument("--stage", default="task_policy", help="task_policy (other stages: not yet)")
+    t.add_argument("--config", help="YAML file with a TaskPolicyConfig (unknown keys are errors)")
+    t.add_argument("--run-dir", help="default runs/<task>/<stage>")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--total-steps", type=int, default=0, help="override the env-step budget")
+    t.add_argument("--resume", action="store_true", help="continue from the run folder's last.pt")
+    t.set_defaults(func=cmd_train)
 
     d = sub.add_parser("demo", help="scene in meshcat with a scripted poke and strike")
     d.add_argument("--task", default="striking", choices=["striking", "edge_pushing"])

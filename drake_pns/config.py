@@ -35,6 +35,11 @@ class EnvConfig:
     """Add the paper's step-wise and episodic Gaussian observation noise."""
     horizon_steps: int = 0
     """Episode length in control steps; 0 uses the task's default (300)."""
+    closeness_bonus: float = 0.0
+    """Reward shaping for task-policy training (0 = the paper's rewards only): at an episode
+    end that is not a failure, add closeness_bonus * max(0, 0.5 m - distance to the target)
+    (the bonus the learning notes found to speed up learning and prevent late collapse).
+    Success is still the paper's criterion."""
 
     def __post_init__(self):
         if self.task not in ("striking", "edge_pushing", "cartpole"):
@@ -44,6 +49,8 @@ class EnvConfig:
         for name in ("object_xy_noise", "object_yaw_range", "pusher_xy_noise"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"EnvConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.closeness_bonus < 0:
+            raise ConfigError(f"EnvConfig.closeness_bonus must be >= 0, got {self.closeness_bonus}")
         if self.horizon_steps < 0:
             raise ConfigError(f"EnvConfig.horizon_steps must be >= 0, got {self.horizon_steps}")
 

@@ -122,8 +122,11 @@ class ManipulationEnv(Env):
         success = outcome.success
         if truncated and task_rules.in_target(self.task, self.target, pose[:2]):
             success = True  # in the target at the horizon counts, moving or not (paper)
+        reward = outcome.reward
+        if self.config.closeness_bonus and (outcome.terminated or truncated) and not outcome.failure:
+            reward += task_rules.closeness_bonus(self.config.closeness_bonus, self.target, pose[:2])
         obs = self.noise(self._rng, true_observation(pose, pusher))
-        return StepResult(obs, outcome.reward, outcome.terminated, truncated, success, outcome.failure)
+        return StepResult(obs, reward, outcome.terminated, truncated, success, outcome.failure)
 
     def observe_safe(self):
         try:

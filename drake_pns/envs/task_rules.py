@@ -59,3 +59,12 @@ def evaluate_step(task, target, object_xy, object_speed, pusher_xy, com_xy_world
     if task == "striking" and at_rest and object_xy[0] > L.pusher_workspace.x_max + layout.PUCK_RADIUS + layout.PUSHER_RADIUS:
         return Outcome(0.0, True, False, False)  # out of reach and not in the target
     return CONTINUE
+
+
+CLOSENESS_RADIUS = 0.5  # [m]
+
+
+def closeness_bonus(weight, target, object_xy):
+    """Shaping bonus at a non-failure episode end: weight * max(0, 0.5 m - distance)."""
+    d = math.hypot(float(object_xy[0]) - float(target[0]), float(object_xy[1]) - float(target[1]))
+    return weight * max(0.0, CLOSENESS_RADIUS - d)

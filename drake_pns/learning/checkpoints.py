@@ -41,6 +41,17 @@ def _check_plain(value, where):
         raise TypeError(f"checkpoint config value at {where} is a {type(value).__name__}, not a plain value")
 
 
+def _to_cpu(value):
+    """Tensors detached to the CPU, recursively through dicts and lists (optimizer states)."""
+    if isinstance(value, torch.Tensor):
+        return value.detach().cpu()
+    if isinstance(value, dict):
+        return {k: _to_cpu(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_to_cpu(v) for v in value)
+    return value
+
+
 def save_checkpoint(path, *, kind, task, property_names, config, state_dict):
     """Write the checkpoint dict atomically to `path`; returns the Path."""
     if kind not in KINDS:
@@ -54,7 +65,7 @@ def save_checkpoint(path, *, kind, task, property_names, config, state_dict):
         "task": task,
         "property_names": list(property_names),
         "config": config,
-        "state_dict": {k: v.detach().cpu() for k, v in state_dict.items()},
+        "state_dict": _to_cpu(state_dict),
     }
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:

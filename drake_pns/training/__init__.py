@@ -1,0 +1,1 @@
+"""Training stages (thin entry points over envs/ and learning/)."""

@@ -1,0 +1,171 @@
+"""Stage 1: the privileged task policy (PPO on the vectorised training environment).
+
+Inputs per the paper: the last 5 observations, the ground-truth properties (normalised to
+[-1, 1] by the task's PropertySet) and the goal. Rollouts of `rollout_steps` steps in all
+environments, then a PPO update. The run folder holds the resolved config, `last.pt`
+(written atomically every `checkpoint_every` updates and at the end), `best.pt` (highest
+success rate over the training episodes of the last `success_window` updates) and
+`log.jsonl`; `resume=True` continues from `last.pt`.
+"""
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from drake_pns import layout
+from drake_pns.config import EnvConfig, VecEnvConfig, dump_config
+from drake_pns.learning.checkpoints import load_checkpoint, save_checkpoint
+from drake_pns.learning.networks import ObservationHistory, TaskPolicyNet
+from drake_pns.learning.ppo import PPOConfig, compute_gae, ppo_update
+from drake_pns.properties import property_set
+
+OBS_STD = (0.3, 0.3, 1.8, 0.3, 0.3)  # rough scales of [x, y, yaw, pusher x, pusher y] [m, m, rad, m, m]
+
+
+@dataclass(frozen=True)
+class TaskPolicyConfig:
+    vec: VecEnvConfig = VecEnvConfig(
+        env=EnvConfig(task="striking", randomize_initial_state=True, closeness_bonus=20.0), num_envs=256
+    )
+    ppo: PPOConfig = PPOConfig(minibatch_size=1024)
+    rollout_steps: int = 16
+    """Steps per environment between updates (paper: 16 for the task policy)."""
+    total_env_steps: int = 6_000_000
+    checkpoint_every: int = 10
+    """Updates between checkpoints."""
+    success_window: int = 10
+    """Updates over which the training success rate is averaged for best.pt."""
+    init_std: float = 1.0
+
+
+@dataclass
+class _State:
+    update: int = 0
+    env_steps: int = 0
+    wall_s: float = 0.0
+    best_success: float = -1.0
+    history: list = field(default_factory=list)
+
+
+def make_policy(config, task):
+    L = layout.LAYOUTS[task]
+    pset = property_set(task)
+    return TaskPolicyNet(
+        obs_dim=5, num_props=pset.dim, obs_mean=torch.zeros(5), obs_std=torch.tensor(OBS_STD),
+        goal_mean=torch.tensor(L.target_center), goal_std=torch.tensor([0.05, 0.05]), init_std=config.init_std,
+    )
+
+
+def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progress=None, log=print):
+    """Train; returns a summary dict. `progress(done_steps, total_steps, info)` is called per update."""
+    from drake_pns.envs.vec_env import VecEnv
+
+    task = config.vec.env.task
+    pset = property_set(task)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    dump_config(config, run_dir / "config.yaml")
+    torch.manual_seed(config.vec.seed)
+    policy = make_policy(config, task)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=config.ppo.learning_rate)
+    state = _State()
+    if resume and (run_dir / "last.pt").is_file():
+        ckpt = load_checkpoint(run_dir / "last.pt", "task_policy", task, pset.names)
+        policy.load_state_dict(ckpt["state_dict"]["policy"])
+        optimizer.load_state_dict(ckpt["state_dict"]["optimizer"])
+        state = _State(**ckpt["config"]["state"])
+        log(f"resumed from {run_dir / 'last.pt'} at update {state.update}, {state.env_steps} env steps")
+    # A resumed run continues with fresh episodes drawn from a seed derived from the update.
+    vec_cfg = replace(config.vec, seed=config.vec.seed + 1_000_003 * state.update)
+    low, high = torch.tensor(pset.low, dtype=torch.float32), torch.tensor(pset.high, dtype=torch.float32)
+
+    def norm(p):
+        return 2.0 * (p.float() - low) / (high - low) - 1.0
+
+    N, T = vec_cfg.num_envs, config.rollout_steps
+    with VecEnv(vec_cfg) as env:
+        obs, extras = env.reset()
+        hist = ObservationHistory(N, 5)
+        stack = hist.reset(obs)
+        props, goal = norm(extras["properties"]), extras["goal"].float()
+        window = []
+        start = time.perf_counter() - state.wall_s
+        while state.env_steps < config.total_env_steps:
+            buf = {k: [] for k in ("stack", "props", "goal", "actions", "log_prob", "values", "mean", "std",
+                                   "rewards", "dones", "time_outs")}
+            successes = episodes = 0
+            for _ in range(T):
+                with torch.no_grad():
+                    mean, std, value = policy(stack, props, goal)
+                    dist = torch.distributions.Normal(mean, std)
+                    action = dist.sample()
+                    log_prob = dist.log_prob(action).sum(-1)
+                for k, v in (("stack", stack), ("props", props), ("goal", goal), ("actions", action),
+                             ("log_prob", log_prob), ("values", value), ("mean", mean), ("std", std.expand_as(mean))):
+                    buf[k].append(v)
+                obs, rewards, dones, extras = env.step(action)
+                buf["rewards"].append(rewards)
+                buf["dones"].append(dones)
+                buf["time_outs"].append(extras["time_outs"])
+                episodes += int(dones.sum())
+                successes += int((extras["success"] & dones).sum())
+                stack = hist.push(obs, dones)
+                props, goal = norm(extras["properties"]), extras["goal"].float()
+            with torch.no_grad():
+                last_value = policy.value(stack, props, goal)
+            data = {k: torch.stack(v) for k, v in buf.items()}
+            adv, ret = compute_gae(data["rewards"], data["values"], data["dones"], data["time_outs"],
+                                   last_value, config.ppo.gamma, config.ppo.lam)
+            flat = {k: v.reshape(T * N, *v.shape[2:]) for k, v in data.items()}
+            batch = {"actions": flat["actions"], "log_prob": flat["log_prob"], "values": flat["values"],
+                     "returns": ret.reshape(-1), "advantages": adv.reshape(-1), "mean": flat["mean"],
+                     "std": flat["std"]}
+
+            def evaluate(idx):
+                m, s, v = policy(flat["stack"][idx], flat["props"][idx], flat["goal"][idx])
+                d = torch.distributions.Normal(m, s)
+                return d.log_prob(flat["actions"][idx]).sum(-1), d.entropy().sum(-1), v, m, s.expand_as(m)
+
+            stats = ppo_update(evaluate, list(policy.parameters()), optimizer, batch, config.ppo)
+            state.update += 1
+            state.env_steps += T * N
+            state.wall_s = time.perf_counter() - start
+            window = (window + [(successes, episodes)])[-config.success_window:]
+            rate = sum(s for s, _ in window) / max(1, sum(e for _, e in window))
+            entry = {"update": state.update, "env_steps": state.env_steps, "wall_s": round(state.wall_s, 1),
+                     "episodes": episodes, "success_rate_window": rate, "mean_reward": float(data["rewards"].mean()),
+                     "action_std": float(policy.log_std.detach().exp().mean()), **stats}
+            with open(run_dir / "log.jsonl", "a") as f:
+                f.write(json.dumps(entry) + "\n")
+            if progress:
+                progress(state.env_steps, config.total_env_steps, entry)
+            done = state.env_steps >= config.total_env_steps
+            if len(window) == config.success_window and rate > state.best_success:
+                state.best_success = rate
+                _save(run_dir / "best.pt", policy, optimizer, state, task, pset, config)
+            if state.update % config.checkpoint_every == 0 or done:
+                _save(run_dir / "last.pt", policy, optimizer, state, task, pset, config)
+    return {"env_steps": state.env_steps, "wall_s": state.wall_s, "updates": state.update,
+            "best_success_window": state.best_success}
+
+
+def _save(path, policy, optimizer, state, task, pset, config):
+    cfg = {"train": asdict(config), "policy": policy.hparams, "state": asdict(state)}
+    save_checkpoint(path, kind="task_policy", task=task, property_names=list(pset.names), config=cfg,
+                    state_dict={"policy": policy.state_dict(), "optimizer": optimizer.state_dict()})
+
+
+def steps_per_update(config):
+    return config.rollout_steps * config.vec.num_envs
+
+
+def num_updates(config):
+    return math.ceil(config.total_env_steps / steps_per_update(config))
+
+
+__all__ = ["TaskPolicyConfig", "train_task_policy", "make_policy", "num_updates", "np"]

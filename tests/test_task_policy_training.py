@@ -1,0 +1,32 @@
+"""Smoke run of the task-policy stage with a tiny budget, and resume after interruption."""
+
+import json
+
+from drake_pns.config import EnvConfig, VecEnvConfig
+from drake_pns.learning.checkpoints import load_checkpoint
+from drake_pns.learning.ppo import PPOConfig
+from drake_pns.training.task_policy import TaskPolicyConfig, train_task_policy
+
+
+def tiny(total):
+    return TaskPolicyConfig(
+        vec=VecEnvConfig(env=EnvConfig(task="striking", closeness_bonus=20.0), num_envs=8, num_workers=1),
+        ppo=PPOConfig(minibatch_size=64, num_epochs=2), rollout_steps=8, total_env_steps=total,
+        checkpoint_every=1, success_window=1,
+    )
+
+
+def test_smoke_and_resume(tmp_path):
+    out = train_task_policy(tiny(128), tmp_path)
+    assert out["env_steps"] == 128 and out["updates"] == 2
+    from drake_pns.properties import STRIKING
+
+    ckpt = load_checkpoint(tmp_path / "last.pt", "task_policy", "striking", STRIKING.names)
+    assert ckpt["config"]["state"]["update"] == 2
+    lines = (tmp_path / "log.jsonl").read_text().splitlines()
+    assert len(lines) == 2 and "success_rate_window" in json.loads(lines[-1])
+    # "interrupted" after 2 updates: resume continues to 4 updates, keeping the log
+    out = train_task_policy(tiny(256), tmp_path, resume=True)
+    assert out["updates"] == 4 and out["env_steps"] == 256
+    assert len((tmp_path / "log.jsonl").read_text().splitlines()) == 4
+    assert (tmp_path / "config.yaml").is_file()
