@@ -126,7 +126,7 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
                      "returns": ret.reshape(-1), "advantages": adv.reshape(-1), "mean": flat["mean"],
                      "std": flat["std"]}
 
-            def evaluate(idx):
+            def evaluate(idx, flat=flat):
                 m, s, v = policy(flat["stack"][idx], flat["props"][idx], flat["goal"][idx])
                 d = torch.distributions.Normal(m, s)
                 return d.log_prob(flat["actions"][idx]).sum(-1), d.entropy().sum(-1), v, m, s.expand_as(m)
