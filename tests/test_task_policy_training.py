@@ -30,3 +30,12 @@ def test_smoke_and_resume(tmp_path):
     assert out["updates"] == 4 and out["env_steps"] == 256
     assert len((tmp_path / "log.jsonl").read_text().splitlines()) == 4
     assert (tmp_path / "config.yaml").is_file()
+
+
+def test_evaluation_counts_the_requested_episodes(tmp_path):
+    from drake_pns.training.task_policy import evaluate_task_policy, load_task_policy
+
+    train_task_policy(tiny(64), tmp_path)
+    policy = load_task_policy(tmp_path / "last.pt", "striking")
+    out = evaluate_task_policy(policy, "striking", episodes=4, num_envs=4, num_workers=1)
+    assert out["episodes"] == 4 and 0.0 <= out["success_rate"] <= 1.0

@@ -14,7 +14,6 @@ import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from drake_pns import layout
@@ -168,4 +167,47 @@ def num_updates(config):
     return math.ceil(config.total_env_steps / steps_per_update(config))
 
 
-__all__ = ["TaskPolicyConfig", "train_task_policy", "make_policy", "num_updates", "np"]
+
+
+
+def load_task_policy(path, task):
+    """A TaskPolicyNet from a checkpoint written by train_task_policy (checked on load)."""
+    pset = property_set(task)
+    ckpt = load_checkpoint(path, "task_policy", task, pset.names)
+    policy = TaskPolicyNet(**{k: v for k, v in ckpt["config"]["policy"].items()})
+    policy.load_state_dict(ckpt["state_dict"]["policy"])
+    policy.eval()
+    return policy
+
+
+def evaluate_task_policy(policy, task, *, episodes=100, seed=12345, num_envs=50, num_workers=0,
+                         randomize_initial_state=False, deterministic=True):
+    """Success rate of the privileged task policy (ground-truth properties) over `episodes`
+    fresh episodes from `seed`, by the paper's criterion (no shaping bonus counted)."""
+    from drake_pns.envs.vec_env import VecEnv
+
+    pset = property_set(task)
+    low, high = torch.tensor(pset.low, dtype=torch.float32), torch.tensor(pset.high, dtype=torch.float32)
+    cfg = VecEnvConfig(env=EnvConfig(task=task, randomize_initial_state=randomize_initial_state),
+                       num_envs=min(num_envs, episodes), num_workers=num_workers, seed=seed)
+    done_count = successes = 0
+    finished = torch.zeros(cfg.num_envs, dtype=torch.bool)
+    with VecEnv(cfg) as env, torch.inference_mode():
+        obs, extras = env.reset()
+        hist = ObservationHistory(cfg.num_envs, 5)
+        stack = hist.reset(obs)
+        # each environment runs one episode per round; rounds until `episodes` have ended
+        while done_count < episodes:
+            props = 2.0 * (extras["properties"].float() - low) / (high - low) - 1.0
+            action, _ = policy.act(stack, props, extras["goal"].float(), deterministic=deterministic)
+            obs, _, dones, extras = env.step(action)
+            new = dones & ~finished
+            take = min(int(new.sum()), episodes - done_count)
+            idx = torch.nonzero(new).flatten()[:take]
+            successes += int(extras["success"][idx].sum())
+            done_count += take
+            finished |= dones
+            if finished.all():
+                finished[:] = False
+            stack = hist.push(obs, dones)
+    return {"episodes": episodes, "success_rate": successes / episodes, "seed": seed}
