@@ -70,6 +70,7 @@ class EnvBatch:
             self.envs = [env for g in self.groups for env in g.envs]
         self.rngs = env_rngs(config.seed, config.num_envs)[start:stop]
         self.episode_steps = np.zeros(len(self.envs), dtype=np.int64)
+        self._last_obs = None  # observations after the last reset/step, for rollout()
 
     def _step_all(self, actions):
         if self.groups is None:
@@ -123,7 +124,7 @@ class EnvBatch:
         step). request = (policy, steps); policy(obs (n, obs_dim), goal (n, g), t (n,) [s])
         -> actions (n, action_dim). Returns stacked arrays of shape (steps, n, ...)."""
         policy, steps = request
-        obs = self._last_obs if getattr(self, "_last_obs", None) is not None else self.reset()[0]
+        obs = self._last_obs if self._last_obs is not None else self.reset()[0]
         dt = self.envs[0].control_dt
         traj = {"obs": [], "actions": [], "reward": [], "done": [], "success": [], "failure": [], "diverged": []}
         for _ in range(steps):
