@@ -144,9 +144,7 @@ def _merge(a, b):
 
 def dump_config(config, path):
     """Write the resolved config as YAML (atomically)."""
-    import os
+    from drake_pns.io import atomic_open
 
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
+    with atomic_open(path) as f:
         yaml.safe_dump(asdict(config), f, sort_keys=False)
-    os.replace(tmp, path)

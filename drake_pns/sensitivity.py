@@ -26,15 +26,13 @@ Choices where the paper is silent (not yet in docs/DESIGN.md):
   trial-weighted RMSE, and select_best_fit picks the family with the lowest one.
 """
 
-import json
-import os
-import tempfile
 import warnings
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from scipy import optimize, special, stats
+
+from drake_pns.io import check_names, read_schema_json, write_json_atomic
 
 SCHEMA = "drake_pns.sensitivity"
 SCHEMA_VERSION = 1
@@ -367,27 +365,6 @@ def sensitivity_thresholds(datasets, p=DEFAULT_P, families=FAMILIES, eps_max=ERR
 
 
 # -- files -------------------------------------------------------------------------------------
-def write_json_atomic(path, obj):
-    """Write ``obj`` as JSON via a temp file in the same folder and os.replace (no torn files)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def check_names(path, found, expected, what):
-    """Raise ValueError naming ``path`` when the stored property names differ from ``expected``."""
-    if expected is not None and tuple(found) != tuple(expected):
-        raise ValueError(f"{path}: {what} file is for properties {list(found)}, expected {list(expected)}")
-
-
 def save_sensitivity(path, result):
     """Write a SensitivityResult to JSON (atomic), with schema version and property names."""
     write_json_atomic(
@@ -414,12 +391,7 @@ def save_sensitivity(path, result):
 
 def load_sensitivity(path, names=None):
     """Read a file from save_sensitivity; ``names`` (if given) must match the stored order."""
-    d = json.loads(Path(path).read_text())
-    if d.get("schema") != SCHEMA or d.get("schema_version") != SCHEMA_VERSION:
-        raise ValueError(
-            f"{path}: not a {SCHEMA} file of version {SCHEMA_VERSION} "
-            f"(schema {d.get('schema')!r}, version {d.get('schema_version')!r})"
-        )
+    d = read_schema_json(path, SCHEMA, SCHEMA_VERSION)
     check_names(path, d["property_names"], names, "sensitivity")
     props = tuple(
         PropertySensitivity(

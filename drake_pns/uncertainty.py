@@ -9,13 +9,11 @@ standard deviation, ``EnsembleMoments.std``); the thresholds file records the es
 so that thresholds computed for one estimator are not applied to another.
 """
 
-import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from drake_pns.sensitivity import check_names, write_json_atomic
+from drake_pns.io import check_names, read_schema_json, write_json_atomic
 
 SCHEMA = "drake_pns.uncertainty_thresholds"
 SCHEMA_VERSION = 1
@@ -124,12 +122,7 @@ def save_thresholds(path, th):
 
 def load_thresholds(path, names=None, estimator_id=None):
     """Read a thresholds file; ``names`` and ``estimator_id`` (if given) must match it."""
-    d = json.loads(Path(path).read_text())
-    if d.get("schema") != SCHEMA or d.get("schema_version") != SCHEMA_VERSION:
-        raise ValueError(
-            f"{path}: not a {SCHEMA} file of version {SCHEMA_VERSION} "
-            f"(schema {d.get('schema')!r}, version {d.get('schema_version')!r})"
-        )
+    d = read_schema_json(path, SCHEMA, SCHEMA_VERSION)
     check_names(path, d["property_names"], names, "uncertainty thresholds")
     if estimator_id is not None and d["estimator_id"] != estimator_id:
         raise ValueError(

@@ -12,11 +12,11 @@ its format and that it belongs to the expected kind, task and property set, and 
 ``CheckpointError`` naming the file and the mismatch.
 """
 
-import os
-import tempfile
 from pathlib import Path
 
 import torch
+
+from drake_pns.io import atomic_open
 
 FORMAT_VERSION = 1
 KINDS = ("task_policy", "exploration_policy", "estimator")
@@ -67,16 +67,8 @@ def save_checkpoint(path, *, kind, task, property_names, config, state_dict):
         "config": config,
         "state_dict": _to_cpu(state_dict),
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path, "wb") as f:
+        torch.save(payload, f)
     return path
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_pns import layout
+from drake_pns.io import write_json_atomic
 from drake_pns.scene.models import MODELS_DIR
 
 CALIBRATION_FILE = MODELS_DIR / "calibration" / "restitution.json"
@@ -145,13 +146,9 @@ class _FixedDissipation:
 
 
 def save_restitution_maps(maps, path=CALIBRATION_FILE):
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     data = {key: {"dissipations": m.dissipations, "restitutions": m.restitutions, "meta": m.meta}
             for key, m in maps.items()}
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    tmp.replace(path)
+    write_json_atomic(path, data)
 
 
 def load_restitution_map(task, fidelity, path=CALIBRATION_FILE):
