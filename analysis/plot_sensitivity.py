@@ -7,15 +7,14 @@ functions fitted"). Reads a sensitivity JSON written by drake_pns.sensitivity.sa
 """
 
 import argparse
-import math
 
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from drake_pns import sensitivity as sens  # noqa: E402
+from drake_pns.plotting import plot_sensitivity  # noqa: E402
 
 
 def write_synthetic(path, seed=0):
@@ -31,40 +30,7 @@ def write_synthetic(path, seed=0):
 
 
 def plot(result, out, confidence=0.95):
-    n = len(result.properties)
-    cols = min(n, 3)
-    rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3.2 * rows), sharey=True, squeeze=False)
-    for ax, ps in zip(axes.flat, result.properties):
-        rate = ps.data.success_rate
-        lo, hi = ps.data.interval(confidence)
-        ax.errorbar(
-            ps.data.levels,
-            rate,
-            yerr=np.maximum([rate - lo, hi - rate], 0.0),
-            fmt="o",
-            ms=4,
-            capsize=2,
-            color="tab:blue",
-            label=f"data ({confidence:.0%} Wilson CI)",
-        )
-        eps = np.linspace(0.0, max(ps.data.levels.max(), ps.threshold), 300)
-        ax.plot(eps, ps.fit(eps), color="tab:orange", label=f"{ps.fit.family} fit (RMSE {ps.fit.rmse:.3f})")
-        tag = " (saturated)" if ps.saturated else ""
-        ax.axvline(ps.threshold, ls="--", color="k", label=f"threshold {ps.threshold:.3f}{tag}")
-        ax.set_title(ps.name)
-        ax.set_xlabel("normalised estimation error")
-        ax.set_ylim(-0.05, 1.05)
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
-    for ax in list(axes.flat)[n:]:
-        ax.set_visible(False)
-    for ax in axes[:, 0]:
-        ax.set_ylabel("task success rate")
-    fig.suptitle(f"task sensitivity, p = {result.p:g}")
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
+    plot_sensitivity(result, out, confidence)
 
 
 def main(argv=None):

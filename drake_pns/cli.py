@@ -96,6 +96,43 @@ def cmd_train(args):
     return 0
 
 
+def cmd_sensitivity(args):
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from drake_pns.plotting import plot_sensitivity
+    from drake_pns.sensitivity import save_sensitivity
+    from drake_pns.training.sensitivity_stage import DEFAULT_LEVELS, run_sensitivity
+    from drake_pns.training.task_policy import load_task_policy
+
+    if args.task == "cartpole":
+        print("pns: error: the CartPole sensitivity stage is not implemented yet", file=sys.stderr)
+        return 2
+    checkpoint = args.checkpoint or f"runs/{args.task}/task_policy/best.pt"
+    policy = load_task_policy(checkpoint, args.task)
+    out = Path(args.out or f"runs/{args.task}/sensitivity")
+    out.mkdir(parents=True, exist_ok=True)
+    bar = tqdm(unit="episode", desc="sensitivity")
+
+    def progress(done, total):
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    result = run_sensitivity(policy, args.task, levels=DEFAULT_LEVELS, episodes_per_level=args.episodes_per_level,
+                             seed=args.seed, progress=progress)
+    bar.close()
+    save_sensitivity(out / "sensitivity.json", result)
+    plot_sensitivity(result, out / "sensitivity.png")
+    summary = {"checkpoint": str(checkpoint), "p": result.p, "thresholds": dict(zip(result.names, map(float, result.thresholds))),
+               "saturated": [ps.name for ps in result.properties if ps.saturated],
+               "peak_success": {ps.name: float(ps.fit.peak()[1]) for ps in result.properties},
+               "files": [str(out / "sensitivity.json"), str(out / "sensitivity.png")]}
+    print(json.dumps(summary))
+    return 0
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="pns", description="Poke and Strike on Drake")
     sub = p.add_subparsers(dest="command", required=True)
@@ -129,6 +166,14 @@ def build_parser():
     t.add_argument("--resume", action="store_true", help="continue from the run folder's last.pt")
     t.set_defaults(func=cmd_train)
 
+    c = sub.add_parser("sensitivity", help="stage 2 alone: task sensitivity, thresholds and figure")
+    c.add_argument("--task", default="striking", choices=["striking", "edge_pushing", "cartpole"])
+    c.add_argument("--checkpoint", help="task-policy checkpoint (default runs/<task>/task_policy/best.pt)")
+    c.add_argument("--episodes-per-level", type=int, default=60)
+    c.add_argument("--seed", type=int, default=777)
+    c.add_argument("--out", help="output folder (default runs/<task>/sensitivity)")
+    c.set_defaults(func=cmd_sensitivity)
+
     d = sub.add_parser("demo", help="scene in meshcat with a scripted poke and strike")
     d.add_argument("--task", default="striking", choices=["striking", "edge_pushing"])
     d.add_argument("--seed", type=int, default=0, help="seed of the property sample")
@@ -144,6 +189,7 @@ def main(argv=None):
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     args = build_parser().parse_args(argv)
     from drake_pns.config import ConfigError
+    from drake_pns.learning.checkpoints import CheckpointError
     from drake_pns.properties import PropertyError
     from drake_pns.scene.models import ModelFileError
     from drake_pns.scene.restitution import CalibrationError
@@ -151,7 +197,7 @@ def main(argv=None):
 
     try:
         return args.func(args)
-    except (ConfigError, PropertyError, ModelFileError, CalibrationError, GraphvizMissingError) as err:
+    except (ConfigError, PropertyError, ModelFileError, CalibrationError, GraphvizMissingError, CheckpointError) as err:
         print(f"pns: error: {err}", file=sys.stderr)
         return 2
 

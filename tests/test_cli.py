@@ -31,3 +31,8 @@ def test_missing_model_file_is_a_clear_error(monkeypatch, tmp_path):
     monkeypatch.setattr(models, "MODELS_DIR", tmp_path)
     with pytest.raises(models.ModelFileError, match="puck.sdf is missing"):
         models.model_path(models.PUCK)
+
+
+def test_missing_checkpoint_is_a_clear_error(tmp_path):
+    out = pns("sensitivity", "--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path))
+    assert out.returncode == 2 and "no such file" in out.stderr and "Traceback" not in out.stderr

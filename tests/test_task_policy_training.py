@@ -39,3 +39,24 @@ def test_evaluation_counts_the_requested_episodes(tmp_path):
     policy = load_task_policy(tmp_path / "last.pt", "striking")
     out = evaluate_task_policy(policy, "striking", episodes=4, num_envs=4, num_workers=1)
     assert out["episodes"] == 4 and 0.0 <= out["success_rate"] <= 1.0
+
+
+def test_sensitivity_stage_counts_every_property_and_level(tmp_path):
+    import numpy as np
+
+    from drake_pns.properties import STRIKING
+    from drake_pns.training.sensitivity_stage import collect_sensitivity, perturbed_input
+    from drake_pns.training.task_policy import load_task_policy
+
+    rng = np.random.default_rng(0)
+    true = np.array([0.9, -1.0, 0.0, 0.5, 0.2, -0.3])
+    for eps in (0.0, 0.3, 1.0):
+        out = perturbed_input(true, 1, eps, rng)
+        assert abs(abs(out[1] - true[1]) - eps) < 1e-12 and np.all(np.abs(out) <= 1.0)
+        np.testing.assert_array_equal(np.delete(out, 1), np.delete(true, 1))
+    train_task_policy(tiny(64), tmp_path)
+    policy = load_task_policy(tmp_path / "last.pt", "striking")
+    data = collect_sensitivity(policy, "striking", levels=(0.0, 0.5), episodes_per_level=1, num_envs=6,
+                               num_workers=1)
+    assert [d.name for d in data] == list(STRIKING.names)
+    assert all(list(d.trials) == [1, 1] for d in data)

@@ -1,0 +1,88 @@
+"""Stage 2: task sensitivity (paper, "Modeling task performance sensitivity").
+
+Roll out the privileged task policy with ONE property's input replaced by a value at a given
+error level (all others exact), for every property and every level, count successes, fit the
+uni-modal curves and compute the thresholds (drake_pns.sensitivity). Errors are absolute, in
+the property's normalised [-1, 1] units. The perturbed value is true + s * eps with the sign s
+drawn at random among the signs that keep it inside [-1, 1] (levels <= 1 always have one), so
+the policy is never fed a value outside the range it was trained on.
+"""
+
+from collections import deque
+
+import numpy as np
+import torch
+
+from drake_pns.config import EnvConfig, VecEnvConfig
+from drake_pns.learning.networks import ObservationHistory
+from drake_pns.properties import property_set
+from drake_pns.sensitivity import SensitivityData, sensitivity_thresholds
+
+DEFAULT_LEVELS = (0.0, 0.1, 0.2, 0.3, 0.45, 0.6, 0.8, 1.0)  # normalised error units
+
+
+def perturbed_input(true_n, j, eps, rng):
+    """Copy of the normalised property vector with entry j moved by eps inside [-1, 1]."""
+    out = true_n.copy()
+    signs = [s for s in (1.0, -1.0) if abs(true_n[j] + s * eps) <= 1.0 + 1e-12]
+    s = signs[rng.integers(len(signs))] if signs else (1.0 if true_n[j] < 0 else -1.0)
+    out[j] = np.clip(true_n[j] + s * eps, -1.0, 1.0)
+    return out
+
+
+def collect_sensitivity(policy, task, *, levels=DEFAULT_LEVELS, episodes_per_level=60, seed=777,
+                        num_envs=64, num_workers=0, progress=None):
+    """Run len(properties) x len(levels) x episodes_per_level episodes; returns SensitivityData
+    per property. Each environment takes the next (property, level) episode from a queue when
+    its previous episode ends."""
+    from drake_pns.envs.vec_env import VecEnv
+
+    if max(levels) > 1.0 or min(levels) < 0.0:
+        raise ValueError(f"error levels must lie in [0, 1] normalised units, got {levels}")
+    pset = property_set(task)
+    P, L = pset.dim, len(levels)
+    queue = deque((j, li) for _ in range(episodes_per_level) for j in range(P) for li in range(L))
+    total = len(queue)
+    successes, trials = np.zeros((P, L), int), np.zeros((P, L), int)
+    rng = np.random.default_rng(seed)
+    low, high = pset.low, pset.high
+    cfg = VecEnvConfig(env=EnvConfig(task=task), num_envs=num_envs, num_workers=num_workers, seed=seed)
+    assigned = [None] * num_envs
+    inputs = np.zeros((num_envs, P))
+
+    def assign(i, props):
+        assigned[i] = queue.popleft() if queue else None
+        true_n = 2.0 * (props - low) / (high - low) - 1.0
+        inputs[i] = true_n if assigned[i] is None else perturbed_input(true_n, assigned[i][0], levels[assigned[i][1]], rng)
+
+    with VecEnv(cfg) as env, torch.inference_mode():
+        obs, extras = env.reset()
+        props = extras["properties"].numpy().astype(float)
+        for i in range(num_envs):
+            assign(i, props[i])
+        hist = ObservationHistory(num_envs, 5)
+        stack = hist.reset(obs)
+        done_count = 0
+        while done_count < total:
+            action, _ = policy.act(stack, torch.as_tensor(inputs, dtype=torch.float32), extras["goal"].float(),
+                                   deterministic=True)
+            obs, _, dones, extras = env.step(action)
+            props = extras["properties"].numpy().astype(float)
+            for i in torch.nonzero(dones).flatten().tolist():
+                if assigned[i] is not None:
+                    j, li = assigned[i]
+                    trials[j, li] += 1
+                    successes[j, li] += int(extras["success"][i])
+                    done_count += 1
+                assign(i, props[i])
+            stack = hist.push(obs, dones)
+            if progress:
+                progress(done_count, total)
+    return [SensitivityData(name, np.array(levels, float), successes[j], trials[j]) for j, name in enumerate(pset.names)]
+
+
+def run_sensitivity(policy, task, **kwargs):
+    """collect_sensitivity then the fits and thresholds; returns a SensitivityResult."""
+    data = collect_sensitivity(policy, task, **kwargs)
+    meta = {"task": task, **{k: (list(v) if isinstance(v, tuple) else v) for k, v in kwargs.items() if k != "progress"}}
+    return sensitivity_thresholds(data, meta=meta)
