@@ -12,7 +12,7 @@ def tiny(total):
     return TaskPolicyConfig(
         vec=VecEnvConfig(env=EnvConfig(task="striking", closeness_bonus=20.0), num_envs=8, num_workers=1),
         ppo=PPOConfig(minibatch_size=64, num_epochs=2), rollout_steps=8, total_env_steps=total,
-        checkpoint_every=1, success_window=1,
+        checkpoint_every=1, success_window=1, eval_every=2, eval_episodes=2,
     )
 
 
@@ -30,6 +30,8 @@ def test_smoke_and_resume(tmp_path):
     assert out["updates"] == 4 and out["env_steps"] == 256
     assert len((tmp_path / "log.jsonl").read_text().splitlines()) == 4
     assert (tmp_path / "config.yaml").is_file()
+    evals = (tmp_path / "eval.jsonl").read_text().splitlines()
+    assert len(evals) == 2 and (tmp_path / "best.pt").is_file()
 
 
 def test_evaluation_counts_the_requested_episodes(tmp_path):

@@ -38,7 +38,13 @@ class TaskPolicyConfig:
     checkpoint_every: int = 10
     """Updates between checkpoints."""
     success_window: int = 10
-    """Updates over which the training success rate is averaged for best.pt."""
+    """Updates over which the training success rate is averaged (logged). It over-weights short
+    episodes (a window of time holds more of them), so best.pt is chosen by evaluation."""
+    eval_every: int = 100
+    """Updates between held-out evaluations (deterministic policy, fresh seed); best.pt keeps
+    the checkpoint with the highest evaluated success rate. 0 disables."""
+    eval_episodes: int = 100
+    eval_seed: int = 999_331
     init_std: float = 1.0
 
 
@@ -47,7 +53,8 @@ class _State:
     update: int = 0
     env_steps: int = 0
     wall_s: float = 0.0
-    best_success: float = -1.0
+    best_success: float = -1.0  # unused since best.pt is chosen by evaluation (kept for old checkpoints)
+    best_eval: float = -1.0  # highest held-out success rate so far
     history: list = field(default_factory=list)
 
 
@@ -134,7 +141,7 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
             state.update += 1
             state.env_steps += T * N
             state.wall_s = time.perf_counter() - start
-            window = (window + [(successes, episodes)])[-config.success_window:]
+            window = (window + [(successes, episodes)])[-config.success_window :]
             rate = sum(s for s, _ in window) / max(1, sum(e for _, e in window))
             entry = {"update": state.update, "env_steps": state.env_steps, "wall_s": round(state.wall_s, 1),
                      "episodes": episodes, "success_rate_window": rate, "mean_reward": float(data["rewards"].mean()),
@@ -144,13 +151,22 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
             if progress:
                 progress(state.env_steps, config.total_env_steps, entry)
             done = state.env_steps >= config.total_env_steps
-            if len(window) == config.success_window and rate > state.best_success:
-                state.best_success = rate
-                _save(run_dir / "best.pt", policy, optimizer, state, task, pset, config)
+            if config.eval_every and state.update % config.eval_every == 0:
+                policy.eval()
+                result = evaluate_task_policy(policy, task, episodes=config.eval_episodes, seed=config.eval_seed,
+                                              num_workers=vec_cfg.num_workers)
+                policy.train()
+                state.history.append({"update": state.update, "env_steps": state.env_steps, **result})
+                with open(run_dir / "eval.jsonl", "a") as f:
+                    f.write(json.dumps(state.history[-1]) + "\n")
+                log(f"update {state.update}: held-out success {result['success_rate']:.3f}")
+                if result["success_rate"] > state.best_eval:
+                    state.best_eval = result["success_rate"]
+                    _save(run_dir / "best.pt", policy, optimizer, state, task, pset, config)
             if state.update % config.checkpoint_every == 0 or done:
                 _save(run_dir / "last.pt", policy, optimizer, state, task, pset, config)
     return {"env_steps": state.env_steps, "wall_s": state.wall_s, "updates": state.update,
-            "best_success_window": state.best_success}
+            "best_eval_success": state.best_eval}
 
 
 def _save(path, policy, optimizer, state, task, pset, config):
