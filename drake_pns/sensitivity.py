@@ -354,13 +354,16 @@ def sensitivity_thresholds(datasets, p=DEFAULT_P, families=FAMILIES, eps_max=ERR
     for data in datasets:
         fit = select_best_fit(data.levels, data.success_rate, data.trials, families, upper=eps_max)
         th = threshold(fit, p, eps_max)
-        if th.saturated:
+        # A crossing beyond the largest measured error is an extrapolation of the fit: the data
+        # never showed the decline, so it counts as saturated too.
+        saturated = th.saturated or th.value > float(np.max(data.levels))
+        if saturated:
             warnings.warn(
-                f"{data.name}: success stays above {p:g} x max up to eps_max = {eps_max:g}; "
-                "threshold set to eps_max (saturated)",
+                f"{data.name}: success stays above {p:g} x max over the measured errors "
+                f"(threshold {th.value:g} beyond them or at eps_max = {eps_max:g}; saturated)",
                 stacklevel=2,
             )
-        out.append(PropertySensitivity(data, fit, th.value, th.saturated))
+        out.append(PropertySensitivity(data, fit, th.value, saturated))
     return SensitivityResult(tuple(out), float(p), float(eps_max), dict(meta or {}))
 
 

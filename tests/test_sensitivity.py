@@ -167,3 +167,18 @@ def test_plot_script_writes_png(tmp_path):
         cwd=ROOT,
     )
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_threshold_beyond_the_measured_errors_is_flagged_saturated():
+    import warnings
+
+    from drake_pns.sensitivity import SensitivityData, sensitivity_thresholds
+
+    levels = np.linspace(0.0, 1.0, 8)
+    trials = np.full(8, 200)
+    rates = np.linspace(0.4, 0.6, 8)  # rises over the whole measured range: no decline seen
+    data = SensitivityData("com_y", levels, np.round(rates * trials).astype(int), trials)
+    with warnings.catch_warnings(record=True):
+        warnings.simplefilter("always")
+        result = sensitivity_thresholds([data])
+    assert result["com_y"].saturated
