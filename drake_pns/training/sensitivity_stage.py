@@ -45,14 +45,13 @@ def collect_sensitivity(policy, task, *, levels=DEFAULT_LEVELS, episodes_per_lev
     total = len(queue)
     successes, trials = np.zeros((P, L), int), np.zeros((P, L), int)
     rng = np.random.default_rng(seed)
-    low, high = pset.low, pset.high
     cfg = VecEnvConfig(env=EnvConfig(task=task), num_envs=num_envs, num_workers=num_workers, seed=seed)
     assigned = [None] * num_envs
     inputs = np.zeros((num_envs, P))
 
     def assign(i, props):
         assigned[i] = queue.popleft() if queue else None
-        true_n = 2.0 * (props - low) / (high - low) - 1.0
+        true_n = pset.normalize(props)
         inputs[i] = true_n if assigned[i] is None else perturbed_input(true_n, assigned[i][0], levels[assigned[i][1]], rng)
 
     with VecEnv(cfg) as env, torch.inference_mode():

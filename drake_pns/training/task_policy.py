@@ -58,6 +58,11 @@ class _State:
     history: list = field(default_factory=list)
 
 
+def normalized_properties(pset, properties):
+    """The policy's property input: PropertySet.normalize (the one definition) as float32."""
+    return torch.as_tensor(pset.normalize(properties.numpy()), dtype=torch.float32)
+
+
 def make_policy(config, task):
     L = layout.LAYOUTS[task]
     pset = property_set(task)
@@ -88,17 +93,12 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
         log(f"resumed from {run_dir / 'last.pt'} at update {state.update}, {state.env_steps} env steps")
     # A resumed run continues with fresh episodes drawn from a seed derived from the update.
     vec_cfg = replace(config.vec, seed=config.vec.seed + 1_000_003 * state.update)
-    low, high = torch.tensor(pset.low, dtype=torch.float32), torch.tensor(pset.high, dtype=torch.float32)
-
-    def norm(p):
-        return 2.0 * (p.float() - low) / (high - low) - 1.0
-
     N, T = vec_cfg.num_envs, config.rollout_steps
     with VecEnv(vec_cfg) as env:
         obs, extras = env.reset()
         hist = ObservationHistory(N, 5)
         stack = hist.reset(obs)
-        props, goal = norm(extras["properties"]), extras["goal"].float()
+        props, goal = normalized_properties(pset, extras["properties"]), extras["goal"].float()
         window = []
         start = time.perf_counter() - state.wall_s
         while state.env_steps < config.total_env_steps:
@@ -121,7 +121,7 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
                 episodes += int(dones.sum())
                 successes += int((extras["success"] & dones).sum())
                 stack = hist.push(obs, dones)
-                props, goal = norm(extras["properties"]), extras["goal"].float()
+                props, goal = normalized_properties(pset, extras["properties"]), extras["goal"].float()
             with torch.no_grad():
                 last_value = policy.value(stack, props, goal)
             data = {k: torch.stack(v) for k, v in buf.items()}
@@ -203,7 +203,6 @@ def evaluate_task_policy(policy, task, *, episodes=100, seed=12345, num_envs=50,
     from drake_pns.envs.vec_env import VecEnv
 
     pset = property_set(task)
-    low, high = torch.tensor(pset.low, dtype=torch.float32), torch.tensor(pset.high, dtype=torch.float32)
     cfg = VecEnvConfig(env=EnvConfig(task=task, randomize_initial_state=randomize_initial_state),
                        num_envs=min(num_envs, episodes), num_workers=num_workers, seed=seed)
     done_count = successes = 0
@@ -214,7 +213,7 @@ def evaluate_task_policy(policy, task, *, episodes=100, seed=12345, num_envs=50,
         stack = hist.reset(obs)
         # each environment runs one episode per round; rounds until `episodes` have ended
         while done_count < episodes:
-            props = 2.0 * (extras["properties"].float() - low) / (high - low) - 1.0
+            props = normalized_properties(pset, extras["properties"])
             action, _ = policy.act(stack, props, extras["goal"].float(), deterministic=deterministic)
             obs, _, dones, extras = env.step(action)
             new = dones & ~finished
