@@ -25,16 +25,17 @@ class ManipulationEnv(Env):
     action_dim = 2
     obs_dim = OBS_DIM
 
-    def __init__(self, config: EnvConfig = EnvConfig(), *, fidelity="training", slot=None):
+    def __init__(self, config: EnvConfig = EnvConfig(), *, fidelity="training", slot=None, meshcat=None):
         """`slot`: a copy in a shared SceneGroup (vec_env groups several environments per
-        plant); None builds this environment's own one-scene SceneSim."""
+        plant); None builds this environment's own one-scene SceneSim (visualised in `meshcat`
+        if given)."""
         self.config = config
         self.task = config.task
         self.layout = layout.LAYOUTS[self.task]
         self.property_set = property_set(self.task)
         self.control_dt = 1.0 / self.layout.control_hz
         self.horizon_steps = config.horizon_steps or self.layout.horizon_steps
-        self.sim = SceneSim(self.task, fidelity) if slot is None else slot
+        self.sim = SceneSim(self.task, fidelity, meshcat=meshcat) if slot is None else slot
         self._owns_sim = slot is None
         self.noise = ObservationNoise(enabled=config.observation_noise)
         self._rng = None
