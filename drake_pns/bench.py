@@ -11,14 +11,18 @@ from drake_pns.config import EnvConfig, VecEnvConfig
 from drake_pns.envs.scripted import scripted_action
 
 
+def _vec_config(task, num_envs, num_workers, seed, envs_per_plant):
+    return VecEnvConfig(env=EnvConfig(task=task), num_envs=num_envs, num_workers=num_workers, seed=seed,
+                        envs_per_plant=envs_per_plant)
+
+
 def bench_vec_env(task, num_envs, num_workers, steps, seed=0, chunk=24, envs_per_plant=4):
     """The vectorised environment driven by the scripted policy inside the workers, in
     rollout chunks of `chunk` steps (as an on-policy learner collects them)."""
     from drake_pns.envs.scripted import ScriptedPolicy
     from drake_pns.envs.vec_env import VecEnv
 
-    cfg = VecEnvConfig(env=EnvConfig(task=task), num_envs=num_envs, num_workers=num_workers, seed=seed,
-                       envs_per_plant=envs_per_plant)
+    cfg = _vec_config(task, num_envs, num_workers, seed, envs_per_plant)
     policy = ScriptedPolicy(task)
     episodes = successes = 0
     with VecEnv(cfg) as env:
@@ -41,8 +45,7 @@ def bench_vec_env_lockstep(task, num_envs, num_workers, steps, seed=0, envs_per_
 
     from drake_pns.envs.vec_env import VecEnv
 
-    cfg = VecEnvConfig(env=EnvConfig(task=task), num_envs=num_envs, num_workers=num_workers, seed=seed,
-                       envs_per_plant=envs_per_plant)
+    cfg = _vec_config(task, num_envs, num_workers, seed, envs_per_plant)
     with VecEnv(cfg) as env:
         obs, extras = env.reset()
         t = np.zeros(num_envs)
