@@ -70,29 +70,94 @@ def cmd_train(args):
 
     from tqdm import tqdm
 
-    from drake_pns.config import load_config
-    from drake_pns.training.task_policy import TaskPolicyConfig, train_task_policy
+    from drake_pns.config import ConfigError, load_config
+    from drake_pns.training.pipeline import STAGES, PipelineConfig, run_pipeline
 
-    if args.stage != "task_policy":
-        print(f"pns: error: stage {args.stage!r} is not implemented yet (available: task_policy)", file=sys.stderr)
-        return 2
-    config = load_config(TaskPolicyConfig, args.config) if args.config else TaskPolicyConfig()
-    env = dataclasses.replace(config.vec.env, task=args.task)
-    config = dataclasses.replace(config, vec=dataclasses.replace(config.vec, env=env, seed=args.seed))
+    config = load_config(PipelineConfig, args.config) if args.config else PipelineConfig()
+    config = dataclasses.replace(config, task=args.task, seed=args.seed if args.seed is not None else config.seed)
+    if args.stage is not None and args.stage not in STAGES:
+        raise ConfigError(f"unknown stage {args.stage!r}; stages: {', '.join(STAGES)}")
     if args.total_steps:
-        config = dataclasses.replace(config, total_env_steps=args.total_steps)
-    run_dir = args.run_dir or f"runs/{args.task}/task_policy"
-    bar = tqdm(total=config.total_env_steps, unit="step", unit_scale=True, desc="task policy")
+        if args.stage not in ("task_policy", "exploration"):
+            raise ConfigError("--total-steps needs --stage task_policy or --stage exploration "
+                              "(for a full run use --task-policy-steps / --exploration-steps)")
+        if args.stage == "task_policy":
+            args.task_policy_steps = args.total_steps
+        else:
+            args.exploration_steps = args.total_steps
+    if args.task_policy_steps:
+        config = dataclasses.replace(config, task_policy=dataclasses.replace(
+            config.task_policy, total_env_steps=args.task_policy_steps))
+    if args.exploration_steps:
+        config = dataclasses.replace(config, exploration=dataclasses.replace(
+            config.exploration, total_env_steps=args.exploration_steps))
+    run_dir = args.run_dir or f"runs/{args.task}"
+    bars = {}
 
-    def progress(done, total, info):
+    def progress(stage, done, total, info=None):
+        bar = bars.get(stage)
+        if bar is None:
+            bar = bars[stage] = tqdm(total=total, desc=stage, unit="step" if info is not None else "episode",
+                                     unit_scale=True)
         bar.n = done
-        bar.set_postfix(success=f"{info['success_rate_window']:.2f}", lr=f"{info['learning_rate']:.1e}")
+        if info:
+            keys = ("success_rate_window", "accurate_at_end_rate", "learning_rate")
+            bar.set_postfix({k.replace("_rate", ""): f"{info[k]:.2g}" for k in keys if k in info})
         bar.refresh()
 
-    summary = train_task_policy(config, run_dir, resume=args.resume, progress=progress,
-                                log=lambda m: print(m, file=sys.stderr))
+    report = run_pipeline(config, run_dir, stages=[args.stage] if args.stage else None, resume=args.resume,
+                          progress=progress, log=lambda m: print(m, file=sys.stderr, flush=True),
+                          workers=args.workers)
+    for bar in bars.values():
+        bar.close()
+    print(json.dumps({"run_dir": run_dir, "stages": report}, default=float))
+    return 0
+
+
+def cmd_evaluate(args):
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from drake_pns.deployment import load_bundle
+    from drake_pns.evaluation import evaluate_one_shot, records_to_jsonable
+    from drake_pns.io import write_json_atomic
+
+    folder = Path(args.checkpoints or Path(__file__).resolve().parent.parent / "models" / "checkpoints" / args.task)
+    bundle = load_bundle(folder, args.task)
+    if args.episodes < 1:
+        print("pns: error: --episodes must be >= 1", file=sys.stderr)
+        return 2
+    bar = tqdm(total=args.episodes, desc=f"evaluate ({args.sim})", unit="episode", file=sys.stderr)
+
+    def progress(done, total):
+        bar.n = done
+        bar.refresh()
+
+    if args.sim == "training":
+        summary, records = evaluate_one_shot(bundle, episodes=args.episodes, seed=args.seed, workers=args.workers,
+                                             progress=progress)
+    else:
+        from drake_pns.deploy.evaluate import evaluate_deployed
+
+        summary, records = evaluate_deployed(bundle, episodes=args.episodes, seed=args.seed, workers=args.workers,
+                                             progress=progress)
     bar.close()
-    print(json.dumps(summary))
+    summary = {**summary, "seed": args.seed, "checkpoints": str(folder)}
+    if args.records:
+        write_json_atomic(args.records, {"summary": summary, "episodes": records_to_jsonable(records)})
+    if args.json:
+        _print_json(summary)
+    else:
+        for i, r in enumerate(records):
+            print(f"episode {i:4d}: {'success' if r.success else 'failure'}, exploration {r.switch_time_s:.2f} s "
+                  f"({'uncertainty' if r.switched else 'time cap'}), |error| " + ", ".join(
+                      f"{n} {abs(e - t):.3g}" for n, e, t in zip(bundle.property_names, r.estimated_properties,
+                                                               r.true_properties)))
+        lo, hi = summary["success_rate_ci95"]
+        print(f"success rate {summary['success_rate']:.3f} (95 % CI {lo:.3f}-{hi:.3f}) over {summary['episodes']} "
+              f"episodes, exploration {summary['exploration_time_s_mean']:.2f} s mean / "
+              f"{summary['exploration_time_s_p90']:.2f} s p90, switched by uncertainty {summary['switched_rate']:.2f}")
     return 0
 
 
@@ -156,15 +221,30 @@ def build_parser():
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=cmd_bench)
 
-    t = sub.add_parser("train", help="train a stage of the pipeline into a run folder")
+    t = sub.add_parser("train", help="train the pipeline (every stage in order, or one with --stage)")
     t.add_argument("--task", default="striking", choices=["striking", "edge_pushing"])
-    t.add_argument("--stage", default="task_policy", help="task_policy (other stages: not yet)")
-    t.add_argument("--config", help="YAML file with a TaskPolicyConfig (unknown keys are errors)")
-    t.add_argument("--run-dir", help="default runs/<task>/<stage>")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--total-steps", type=int, default=0, help="override the env-step budget")
-    t.add_argument("--resume", action="store_true", help="continue from the run folder's last.pt")
+    t.add_argument("--stage", help="run one stage: task_policy, sensitivity, exploration, uncertainty_thresholds")
+    t.add_argument("--config", help="YAML file with a PipelineConfig (unknown keys are errors)")
+    t.add_argument("--run-dir", help="default runs/<task>")
+    t.add_argument("--seed", type=int, default=None, help="the one seed (default: the config's, 0)")
+    t.add_argument("--total-steps", type=int, default=0, help="env-step budget of the --stage trained")
+    t.add_argument("--task-policy-steps", type=int, default=0, help="override the task-policy env-step budget")
+    t.add_argument("--exploration-steps", type=int, default=0, help="override the exploration env-step budget")
+    t.add_argument("--workers", type=int, default=0, help="simulation worker processes (0 = one per core)")
+    t.add_argument("--resume", action="store_true", help="skip finished stages, resume the interrupted one")
     t.set_defaults(func=cmd_train)
+
+    v = sub.add_parser("evaluate", help="one-shot evaluation of trained checkpoints")
+    v.add_argument("--task", default="striking", choices=["striking", "edge_pushing"])
+    v.add_argument("--checkpoints", help="checkpoint folder (default models/checkpoints/<task>)")
+    v.add_argument("--episodes", type=int, default=100)
+    v.add_argument("--seed", type=int, default=20261213)
+    v.add_argument("--sim", default="training", choices=["training", "iiwa"],
+                   help="training: the training simulator; iiwa: the deployed iiwa diagram")
+    v.add_argument("--workers", type=int, default=0, help="0 = one per core")
+    v.add_argument("--records", help="write every episode's record (JSON) to this file")
+    v.add_argument("--json", action="store_true", help="print the summary as one JSON object as the last line")
+    v.set_defaults(func=cmd_evaluate)
 
     c = sub.add_parser("sensitivity", help="stage 2 alone: task sensitivity, thresholds and figure")
     c.add_argument("--task", default="striking", choices=["striking", "edge_pushing", "cartpole"])

@@ -40,8 +40,21 @@ class EnvConfig:
     end that is not a failure, add closeness_bonus * max(0, 0.5 m - distance to the target)
     (the bonus the learning notes found to speed up learning and prevent late collapse).
     Success is still the paper's criterion."""
+    mode: str = "task"
+    """'task': the task's rewards and endings (drake_pns.envs.task_rules.evaluate_step);
+    'exploration': exploration episodes (task_rules.evaluate_exploration_step): no task reward,
+    failure when the pusher leaves its workspace or the object leaves the exploration box."""
+    exploration_max_displacement: float = 0.06
+    """Exploration box: the object must stay within this distance per axis of its start [m]
+    (the task policy is trained from starts perturbed by as much, TaskPolicyConfig)."""
 
     def __post_init__(self):
+        if self.mode not in ("task", "exploration"):
+            raise ConfigError(f"EnvConfig.mode: unknown mode {self.mode!r}; use task or exploration")
+        if self.exploration_max_displacement <= 0:
+            raise ConfigError(
+                f"EnvConfig.exploration_max_displacement must be > 0, got {self.exploration_max_displacement}"
+            )
         if self.task not in ("striking", "edge_pushing", "cartpole"):
             raise ConfigError(
                 f"EnvConfig.task: unknown task {self.task!r}; use striking, edge_pushing or cartpole"

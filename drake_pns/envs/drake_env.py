@@ -42,6 +42,7 @@ class ManipulationEnv(Env):
         self._properties = self.property_set.nominal()
         self._com = (0.0, 0.0)
         self.target = np.array(self.layout.target_center)
+        self._start_xy = tuple(self.layout.object_start)
         self.steps = 0
 
     @property
@@ -73,6 +74,7 @@ class ManipulationEnv(Env):
                 pusher = pusher + rng.uniform(-cfg.pusher_xy_noise, cfg.pusher_xy_noise, size=2)
                 pusher = _keep_clear(obj, pusher, L)
         self._properties = props
+        self._start_xy = (float(obj[0]), float(obj[1]))
         self._com = (props[self.property_set.index("com_x")], props[self.property_set.index("com_y")])
         if self._owns_sim:
             self.sim.reset(props, obj, pusher)
@@ -87,13 +89,7 @@ class ManipulationEnv(Env):
         return self.noise(self._rng, obs)
 
     def scale_action(self, action):
-        vmax = self.layout.max_pusher_speed
-        vx = min(1.0, max(-1.0, float(action[0]))) * vmax
-        vy = min(1.0, max(-1.0, float(action[1]))) * vmax
-        n = math.hypot(vx, vy)
-        if n > vmax:
-            vx, vy = vx * vmax / n, vy * vmax / n
-        return (vx, vy)
+        return scale_action(action, self.layout.max_pusher_speed)
 
     def step(self, action):
         self.apply_action(action)
@@ -116,6 +112,14 @@ class ManipulationEnv(Env):
         pose = self.sim.object_pose()
         vel = self.sim.object_velocity()
         pusher = self.sim.pusher_xy()
+        if self.config.mode == "exploration":
+            outcome = task_rules.evaluate_exploration_step(
+                self.task, self._start_xy, pose[:2], pusher, self.com_world(pose),
+                self.config.exploration_max_displacement,
+            )
+            truncated = not outcome.terminated and self.steps >= self.horizon_steps
+            obs = self.noise(self._rng, true_observation(pose, pusher))
+            return StepResult(obs, outcome.reward, outcome.terminated, truncated, False, outcome.failure)
         outcome = task_rules.evaluate_step(
             self.task, self.target, pose[:2], math.hypot(vel[0], vel[1]), pusher, self.com_world(pose)
         )
@@ -140,6 +144,18 @@ class ManipulationEnv(Env):
         cx, cy = self._com
         c, s = math.cos(pose[2]), math.sin(pose[2])
         return (pose[0] + c * cx - s * cy, pose[1] + s * cx + c * cy)
+
+
+def scale_action(action, max_speed):
+    """Normalised action (2,) -> pusher velocity (vx, vy) [m/s]: each entry clipped to [-1, 1],
+    scaled by `max_speed` [m/s], then the vector clipped to that norm. The one definition, used
+    by the training environments and the deployed diagram (drake_pns.deploy)."""
+    vx = min(1.0, max(-1.0, float(action[0]))) * max_speed
+    vy = min(1.0, max(-1.0, float(action[1]))) * max_speed
+    n = math.hypot(vx, vy)
+    if n > max_speed:
+        vx, vy = vx * max_speed / n, vy * max_speed / n
+    return (vx, vy)
 
 
 def _keep_clear(obj, pusher, L):

@@ -15,6 +15,9 @@ OBS_NAMES = ("object_x", "object_y", "object_yaw", "pusher_x", "pusher_y")
 OBS_DIM = len(OBS_NAMES)
 STEP_SIGMA = np.array([0.0025, 0.0025, 0.01, 0.0025, 0.0025])
 EPISODE_SIGMA = np.array([0.0025, 0.0025, 0.01, 0.0025, 0.0025])
+OBS_SCALE = (0.3, 0.3, 1.8, 0.3, 0.3)
+"""Rough scale of each observation entry [m, m, rad, m, m]: the networks divide by it (their
+Normalizer buffers), the one input normalisation of the task policy, explorer and estimator."""
 
 
 def wrap_angle(a):

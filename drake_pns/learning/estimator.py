@@ -31,7 +31,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from drake_pns.learning.networks import Normalizer, reset_where
+from drake_pns.learning.networks import Normalizer, lstm_over_episodes, reset_where
 
 LOG_VAR_MIN = -10.0
 LOG_VAR_MAX = 2.0
@@ -101,12 +101,7 @@ class LSTMEstimator(nn.Module):
         if not dones[:-1].any():  # no reset inside the chunk: one fused call
             out, _ = self.lstm(x, state)
         else:
-            outs = []
-            for t in range(x.shape[0]):
-                o, state = self.lstm(x[t : t + 1], state)
-                outs.append(o)
-                state = self.reset_state(state, dones[t])
-            out = torch.cat(outs, 0)
+            out = lstm_over_episodes(self.lstm, x, dones, state)
         return self.head(out)
 
 

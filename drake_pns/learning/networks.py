@@ -77,6 +77,35 @@ def reset_where(x, done, batch_dim):
     return x * (~done.bool()).to(x.dtype).reshape(shape)
 
 
+def lstm_over_episodes(lstm, x, dones, hc):
+    """Run `lstm` over a chunk x (T, N, F) whose columns contain episode ends, in ONE fused call.
+
+    dones[t] (T, N) bool: the step at t ended the episode, so the state is zeroed before x[t + 1]
+    (the convention of ``reset_where``); hc: the state before x[0], each (layers, N, H). The
+    chunk is cut into episode segments, padded to length T and run as a batch of segments
+    (rsl_rl's split_and_pad_trajectories): each column's first segment starts from hc, the
+    others from zeros. Returns out (T, N, H), equal to stepping one step at a time."""
+    T, N = dones.shape
+    starts = torch.zeros(N, T, dtype=torch.bool, device=x.device)
+    starts[:, 0] = True
+    starts[:, 1:] = dones.T[:, :-1].bool()
+    flat_starts = starts.reshape(-1)
+    seg = flat_starts.long().cumsum(0) - 1  # segment index of every (env, t), env-major
+    first = torch.nonzero(flat_starts).squeeze(1)  # flat index where each segment starts
+    pos = torch.arange(N * T, device=x.device) - first[seg]
+    num_seg = int(first.numel())
+    padded = x.new_zeros(T, num_seg, x.shape[-1])
+    padded[pos, seg] = x.transpose(0, 1).reshape(N * T, -1)
+    col_first = seg.reshape(N, T)[:, 0]  # the segment each column starts with
+    init = []
+    for s in hc:
+        z = s.new_zeros(s.shape[0], num_seg, s.shape[2])
+        z[:, col_first] = s
+        init.append(z)
+    out, _ = lstm(padded, tuple(init))
+    return out[pos, seg].reshape(N, T, -1).transpose(0, 1)
+
+
 def _gaussian(mean, log_std):
     return torch.distributions.Normal(mean, log_std.exp().expand_as(mean), validate_args=False)
 
@@ -199,12 +228,7 @@ class _RecurrentHead(nn.Module):
         if not dones[:-1].any():  # no reset inside the chunk: one cuDNN/MKL call
             out, _ = self.lstm(x, hc)
             return self.mlp(out)
-        outs = []
-        for t in range(x.shape[0]):
-            out, hc = self.lstm(x[t : t + 1], hc)
-            outs.append(out)
-            hc = tuple(reset_where(s, dones[t], 1) for s in hc)
-        return self.mlp(torch.cat(outs, 0))
+        return self.mlp(lstm_over_episodes(self.lstm, x, dones, hc))
 
 
 class ExplorationPolicyNet(nn.Module):
@@ -250,16 +274,21 @@ class ExplorationPolicyNet(nn.Module):
         """Cut the graph between PPO rollouts (truncated BPTT)."""
         return tuple(s.detach() for s in hidden)
 
+    def step(self, obs, hidden):
+        """obs (N, D) -> action mean (N, A), std (N, A), value (N,), new hidden (both memories)."""
+        x = self.obs_norm(obs)
+        mean, hc_a = self.actor.step(x, hidden[:2])
+        value, hc_c = self.critic.step(x, hidden[2:])
+        return mean, self.log_std.exp().expand_as(mean), value.squeeze(-1), (*hc_a, *hc_c)
+
     def act(self, obs, hidden, deterministic=False):
         """obs (N, D) -> action (N, A) (unclipped), log_prob (N,), value (N,), new hidden.
 
         Both memories advance, so the rollout stores one hidden state per step for PPO."""
-        x = self.obs_norm(obs)
-        mean, hc_a = self.actor.step(x, hidden[:2])
-        value, hc_c = self.critic.step(x, hidden[2:])
+        mean, _, value, hidden = self.step(obs, hidden)
         dist = _gaussian(mean, self.log_std)
         action = dist.mean if deterministic else dist.sample()
-        return action, dist.log_prob(action).sum(-1), value.squeeze(-1), (*hc_a, *hc_c)
+        return action, dist.log_prob(action).sum(-1), value, hidden
 
     def forward(self, obs, dones, hidden):
         """Sequence pass: obs (T, N, D), dones (T, N) bool (step t ended the episode), hidden = the

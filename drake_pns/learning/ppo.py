@@ -4,8 +4,14 @@ Why our own PPO and not rsl_rl's runner: our policies read inputs rsl_rl's model
 assemble (a 5-step observation history plus privileged properties and goal; an LSTM explorer
 whose reward comes from an estimator trained on the same rollouts), and rsl_rl 5 pulls
 tensordict, onnx and GitPython. The algorithm follows rsl_rl's `algorithms/ppo.py`: clipped
-surrogate, clipped value loss, global gradient-norm clipping and its adaptive-KL learning-rate
+surrogate, clipped value loss, global gradient-norm clipping and an adaptive-KL learning-rate
 schedule (the learning notes found a fixed rate with zero entropy collapsing late).
+
+One deliberate difference from rsl_rl: the rate is adapted once per *epoch* from the epoch's
+mean KL, not after every minibatch. Measured on Striking (2026-12-13, 9.8 M steps): adapting
+per minibatch (8 epochs x 4 minibatches = 32 multiplicative moves per update) pinned the rate at
+its 1e-5 floor for most of the run, because the KL of late epochs against the rollout policy is
+larger whatever the rate; success plateaued at 0.35-0.42.
 
 Shapes: T rollout steps, N environments. Tensors are float32 on the CPU.
 """
@@ -32,8 +38,10 @@ class PPOConfig:
     value_coef: float = 1.0
     max_grad_norm: float = 1.0
     desired_kl: float = 0.01
-    """Adaptive schedule: the rate is divided by 1.5 above 2x and multiplied by 1.5 below half of
-    this KL (rsl_rl); 0 keeps the rate fixed."""
+    """Adaptive schedule: after each epoch the rate is divided by 1.5 if the epoch's mean KL is
+    above 2x this value and multiplied by 1.5 below half of it; 0 keeps the rate fixed."""
+    min_learning_rate: float = 5e-5
+    max_learning_rate: float = 1e-3
 
 
 def compute_gae(rewards, values, dones, time_outs, last_values, gamma, lam):
@@ -74,18 +82,12 @@ def ppo_update(evaluate, parameters, optimizer, batch, config: PPOConfig, genera
     lr = optimizer.param_groups[0]["lr"]
     for _ in range(config.num_epochs):
         order = torch.randperm(S, generator=generator)
+        epoch_kl, epoch_steps = 0.0, 0
         for start in range(0, S, config.minibatch_size):
             idx = order[start:start + config.minibatch_size]
             log_prob, entropy, value, mean, std = evaluate(idx)
             with torch.no_grad():
                 kl = _gaussian_kl(batch["mean"][idx], batch["std"][idx], mean, std).mean()
-            if config.desired_kl > 0:
-                if kl > 2.0 * config.desired_kl:
-                    lr = max(1e-5, lr / 1.5)
-                elif 0.0 < kl < 0.5 * config.desired_kl:
-                    lr = min(1e-2, lr * 1.5)
-                for group in optimizer.param_groups:
-                    group["lr"] = lr
             ratio = torch.exp(log_prob - batch["log_prob"][idx])
             a = adv[idx]
             surrogate = torch.max(-a * ratio, -a * ratio.clamp(1 - config.clip, 1 + config.clip)).mean()
@@ -101,7 +103,17 @@ def ppo_update(evaluate, parameters, optimizer, batch, config: PPOConfig, genera
             stats["value"] += value_loss.item()
             stats["entropy"] += entropy.mean().item()
             stats["kl"] += kl.item()
+            epoch_kl += kl.item()
+            epoch_steps += 1
             updates += 1
+        if config.desired_kl > 0:
+            epoch_kl /= max(epoch_steps, 1)
+            if epoch_kl > 2.0 * config.desired_kl:
+                lr = max(config.min_learning_rate, lr / 1.5)
+            elif epoch_kl < 0.5 * config.desired_kl:
+                lr = min(config.max_learning_rate, lr * 1.5)
+            for group in optimizer.param_groups:
+                group["lr"] = lr
     return {k: v / max(updates, 1) for k, v in stats.items()} | {"learning_rate": lr}
 
 

@@ -16,7 +16,7 @@ import torch
 from drake_pns.config import EnvConfig, VecEnvConfig
 from drake_pns.learning.networks import ObservationHistory
 from drake_pns.properties import property_set
-from drake_pns.sensitivity import SensitivityData, sensitivity_thresholds
+from drake_pns.sensitivity import DEFAULT_P, SensitivityData, sensitivity_thresholds
 
 DEFAULT_LEVELS = (0.0, 0.1, 0.2, 0.3, 0.45, 0.6, 0.8, 1.0)  # normalised error units
 
@@ -31,10 +31,11 @@ def perturbed_input(true_n, j, eps, rng):
 
 
 def collect_sensitivity(policy, task, *, levels=DEFAULT_LEVELS, episodes_per_level=60, seed=777,
-                        num_envs=64, num_workers=0, progress=None):
+                        num_envs=64, num_workers=0, progress=None, step_counter=None, horizon_steps=0):
     """Run len(properties) x len(levels) x episodes_per_level episodes; returns SensitivityData
     per property. Each environment takes the next (property, level) episode from a queue when
-    its previous episode ends."""
+    its previous episode ends. step_counter: a one-element list that receives the env steps;
+    horizon_steps: episode length (0 = the task's 300)."""
     from drake_pns.envs.vec_env import VecEnv
 
     if max(levels) > 1.0 or min(levels) < 0.0:
@@ -45,7 +46,7 @@ def collect_sensitivity(policy, task, *, levels=DEFAULT_LEVELS, episodes_per_lev
     total = len(queue)
     successes, trials = np.zeros((P, L), int), np.zeros((P, L), int)
     rng = np.random.default_rng(seed)
-    cfg = VecEnvConfig(env=EnvConfig(task=task), num_envs=num_envs, num_workers=num_workers, seed=seed)
+    cfg = VecEnvConfig(env=EnvConfig(task=task, horizon_steps=horizon_steps), num_envs=num_envs, num_workers=num_workers, seed=seed)
     assigned = [None] * num_envs
     inputs = np.zeros((num_envs, P))
 
@@ -66,6 +67,8 @@ def collect_sensitivity(policy, task, *, levels=DEFAULT_LEVELS, episodes_per_lev
             action, _ = policy.act(stack, torch.as_tensor(inputs, dtype=torch.float32), extras["goal"].float(),
                                    deterministic=True)
             obs, _, dones, extras = env.step(action)
+            if step_counter is not None:
+                step_counter[0] += num_envs
             props = extras["properties"].numpy().astype(float)
             for i in torch.nonzero(dones).flatten().tolist():
                 if assigned[i] is not None:
@@ -80,8 +83,9 @@ def collect_sensitivity(policy, task, *, levels=DEFAULT_LEVELS, episodes_per_lev
     return [SensitivityData(name, np.array(levels, float), successes[j], trials[j]) for j, name in enumerate(pset.names)]
 
 
-def run_sensitivity(policy, task, **kwargs):
-    """collect_sensitivity then the fits and thresholds; returns a SensitivityResult."""
+def run_sensitivity(policy, task, p=DEFAULT_P, **kwargs):
+    """collect_sensitivity then the fits and thresholds (at p x max); returns a SensitivityResult."""
     data = collect_sensitivity(policy, task, **kwargs)
-    meta = {"task": task, **{k: (list(v) if isinstance(v, tuple) else v) for k, v in kwargs.items() if k != "progress"}}
-    return sensitivity_thresholds(data, meta=meta)
+    meta = {"task": task, **{k: (list(v) if isinstance(v, tuple) else v) for k, v in kwargs.items()
+                             if k not in ("progress", "step_counter")}}
+    return sensitivity_thresholds(data, p=p, meta=meta)

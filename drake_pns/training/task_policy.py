@@ -8,7 +8,6 @@ success rate over the training episodes of the last `success_window` updates) an
 `log.jsonl`; `resume=True` continues from `last.pt`.
 """
 
-import json
 import math
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -18,18 +17,19 @@ import torch
 
 from drake_pns import layout
 from drake_pns.config import EnvConfig, VecEnvConfig, dump_config
+from drake_pns.envs.observation import OBS_SCALE
 from drake_pns.learning.checkpoints import load_checkpoint, save_checkpoint
 from drake_pns.learning.networks import ObservationHistory, TaskPolicyNet
 from drake_pns.learning.ppo import PPOConfig, compute_gae, ppo_update
 from drake_pns.properties import property_set
-
-OBS_STD = (0.3, 0.3, 1.8, 0.3, 0.3)  # rough scales of [x, y, yaw, pusher x, pusher y] [m, m, rad, m, m]
+from drake_pns.training.logs import StageLog
 
 
 @dataclass(frozen=True)
 class TaskPolicyConfig:
     vec: VecEnvConfig = VecEnvConfig(
-        env=EnvConfig(task="striking", randomize_initial_state=True, closeness_bonus=20.0), num_envs=256
+        env=EnvConfig(task="striking", randomize_initial_state=True, object_xy_noise=0.06, closeness_bonus=20.0),
+        num_envs=256,
     )
     ppo: PPOConfig = PPOConfig(minibatch_size=1024)
     rollout_steps: int = 16
@@ -46,6 +46,12 @@ class TaskPolicyConfig:
     eval_episodes: int = 100
     eval_seed: int = 999_331
     init_std: float = 1.0
+    tensorboard: bool = True
+    """Also write the logged scalars as TensorBoard events (run folder's tb/)."""
+    reward_scale: float = 0.1
+    """PPO learns from reward * reward_scale (success +3, failure -1.5): the critic's targets
+    then sit near unit scale, so its loss no longer dominates the shared gradient-norm clip.
+    Success is still counted by the paper's criterion."""
 
 
 @dataclass
@@ -63,12 +69,12 @@ def normalized_properties(pset, properties):
     return torch.as_tensor(pset.normalize(properties.numpy()), dtype=torch.float32)
 
 
-def make_policy(config, task):
+def make_policy(task, init_std=1.0):
     L = layout.LAYOUTS[task]
     pset = property_set(task)
     return TaskPolicyNet(
-        obs_dim=5, num_props=pset.dim, obs_mean=torch.zeros(5), obs_std=torch.tensor(OBS_STD),
-        goal_mean=torch.tensor(L.target_center), goal_std=torch.tensor([0.05, 0.05]), init_std=config.init_std,
+        obs_dim=5, num_props=pset.dim, obs_mean=torch.zeros(5), obs_std=torch.tensor(OBS_SCALE),
+        goal_mean=torch.tensor(L.target_center), goal_std=torch.tensor([0.05, 0.05]), init_std=init_std,
     )
 
 
@@ -82,7 +88,7 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
     run_dir.mkdir(parents=True, exist_ok=True)
     dump_config(config, run_dir / "config.yaml")
     torch.manual_seed(config.vec.seed)
-    policy = make_policy(config, task)
+    policy = make_policy(task, config.init_std)
     optimizer = torch.optim.Adam(policy.parameters(), lr=config.ppo.learning_rate)
     state = _State()
     if resume and (run_dir / "last.pt").is_file():
@@ -94,7 +100,7 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
     # A resumed run continues with fresh episodes drawn from a seed derived from the update.
     vec_cfg = replace(config.vec, seed=config.vec.seed + 1_000_003 * state.update)
     N, T = vec_cfg.num_envs, config.rollout_steps
-    with VecEnv(vec_cfg) as env:
+    with VecEnv(vec_cfg) as env, StageLog(run_dir, config.tensorboard) as logger:
         obs, extras = env.reset()
         hist = ObservationHistory(N, 5)
         stack = hist.reset(obs)
@@ -115,7 +121,7 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
                              ("log_prob", log_prob), ("values", value), ("mean", mean), ("std", std.expand_as(mean))):
                     buf[k].append(v)
                 obs, rewards, dones, extras = env.step(action)
-                buf["rewards"].append(rewards)
+                buf["rewards"].append(rewards * config.reward_scale)
                 buf["dones"].append(dones)
                 buf["time_outs"].append(extras["time_outs"])
                 episodes += int(dones.sum())
@@ -146,8 +152,7 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
             entry = {"update": state.update, "env_steps": state.env_steps, "wall_s": round(state.wall_s, 1),
                      "episodes": episodes, "success_rate_window": rate, "mean_reward": float(data["rewards"].mean()),
                      "action_std": float(policy.log_std.detach().exp().mean()), **stats}
-            with open(run_dir / "log.jsonl", "a") as f:
-                f.write(json.dumps(entry) + "\n")
+            logger.write(entry, state.env_steps)
             if progress:
                 progress(state.env_steps, config.total_env_steps, entry)
             done = state.env_steps >= config.total_env_steps
@@ -157,8 +162,7 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
                                               num_workers=vec_cfg.num_workers)
                 policy.train()
                 state.history.append({"update": state.update, "env_steps": state.env_steps, **result})
-                with open(run_dir / "eval.jsonl", "a") as f:
-                    f.write(json.dumps(state.history[-1]) + "\n")
+                logger.write(state.history[-1], state.env_steps, name="eval.jsonl")
                 log(f"update {state.update}: held-out success {result['success_rate']:.3f}")
                 if result["success_rate"] > state.best_eval:
                     state.best_eval = result["success_rate"]
@@ -205,24 +209,22 @@ def evaluate_task_policy(policy, task, *, episodes=100, seed=12345, num_envs=50,
     pset = property_set(task)
     cfg = VecEnvConfig(env=EnvConfig(task=task, randomize_initial_state=randomize_initial_state),
                        num_envs=min(num_envs, episodes), num_workers=num_workers, seed=seed)
-    done_count = successes = 0
-    finished = torch.zeros(cfg.num_envs, dtype=torch.bool)
+    # Each environment runs the same number of consecutive episodes and every one is counted:
+    # counting "the next episode to end" would over-sample long episodes (inspection paradox).
+    per_env = -(-episodes // cfg.num_envs)
+    counted = torch.zeros(cfg.num_envs, dtype=torch.long)
+    successes = 0
     with VecEnv(cfg) as env, torch.inference_mode():
         obs, extras = env.reset()
         hist = ObservationHistory(cfg.num_envs, 5)
         stack = hist.reset(obs)
-        # each environment runs one episode per round; rounds until `episodes` have ended
-        while done_count < episodes:
+        while int(counted.clamp(max=per_env).sum()) < per_env * cfg.num_envs:
             props = normalized_properties(pset, extras["properties"])
             action, _ = policy.act(stack, props, extras["goal"].float(), deterministic=deterministic)
             obs, _, dones, extras = env.step(action)
-            new = dones & ~finished
-            take = min(int(new.sum()), episodes - done_count)
-            idx = torch.nonzero(new).flatten()[:take]
-            successes += int(extras["success"][idx].sum())
-            done_count += take
-            finished |= dones
-            if finished.all():
-                finished[:] = False
+            take = dones & (counted < per_env)
+            successes += int((extras["success"] & take).sum())
+            counted += take.long()
             stack = hist.push(obs, dones)
+    episodes = per_env * cfg.num_envs
     return {"episodes": episodes, "success_rate": successes / episodes, "seed": seed}

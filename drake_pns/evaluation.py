@@ -1,0 +1,222 @@
+"""One-shot episodes in the training simulator: explore, switch, act (paper, "Uncertainty-Based
+Policy Switching" and the one-shot evaluation), and their parallel evaluation.
+
+``one_shot_episode`` is the one definition of an episode used by the uncertainty-threshold
+stage (switch forced at a given step) and by ``pns evaluate`` (switch by the rule of
+``drake_pns.switching``). Per control step k (t = k / 24 s):
+
+1. while exploring, the ensemble estimator reads the observation; its mixture std (normalised
+   units) and the time decide the switch (``Switcher``), which latches the estimate;
+2. exploring: the exploration policy's deterministic action; after the switch: the task
+   policy's deterministic action from the last 5 observations (kept from the episode start, so
+   at the switch it holds real history), the latched estimate and the goal;
+3. the training environment steps (ManipulationEnv, task rules: a workspace violation during
+   exploration already fails the episode).
+
+The task phase lasts at most the task's horizon (300 steps) after the switch; success is the
+paper's criterion (``drake_pns.envs.task_rules``; in the target at the horizon counts).
+A diverging simulation ends the episode as a failure (``diverged`` set).
+"""
+
+import math
+import multiprocessing as mp
+import os
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from drake_pns import layout, switching
+from drake_pns.envs import task_rules
+from drake_pns.learning.networks import ObservationHistory
+from drake_pns.properties import property_set
+from drake_pns.sensitivity import wilson_interval
+
+
+@dataclass
+class EpisodeRecord:
+    """One one-shot episode. Physical units: properties as PropertySet (friction -, restitution -,
+    mass kg, CoM m); uncertainties are physical std (normalised std x half-range)."""
+
+    success: bool
+    failure: bool
+    diverged: bool
+    switched: bool  # switched because every uncertainty was under its threshold (not the cap)
+    switch_time_s: float  # exploration time [s]
+    true_properties: list
+    estimated_properties: list
+    uncertainties: list
+    estimate_normalised: list
+    uncertainty_normalised: list
+    final_object_xy: list
+    steps: int
+    trace: dict = None  # per exploration step: t [s], estimate and std (normalised), if asked
+
+
+def _t(x):
+    return torch.as_tensor(np.asarray(x, dtype=np.float32))[None]
+
+
+def one_shot_episode(env, bundle, rng, *, properties=None, switch_step=None, record_trace=False,
+                     task_horizon_steps=None):
+    """Run one episode on `env` (a ManipulationEnv in task mode whose own horizon is at least the
+    time cap plus the task horizon, see ``episode_env_config``). switch_step: force the switch
+    at that control step (threshold stage); None: the switch rule with the bundle's thresholds
+    and time cap. task_horizon_steps: steps of the task phase (default: the task's 300).
+    Returns an EpisodeRecord."""
+    pset = property_set(bundle.task)
+    dt = env.control_dt
+    horizon = task_horizon_steps or env.layout.horizon_steps
+    cap_steps = int(round(bundle.time_cap_s / dt))
+    obs = env.reset(rng, properties)
+    truth = env.properties
+    goal = _t(env.target)
+    hist = ObservationHistory(1, obs.shape[0])
+    stack = hist.reset(_t(obs))
+    hidden = bundle.exploration_policy.initial_hidden(1)
+    est_state = bundle.estimator.initial_state(1)
+    switcher = switching.Switcher(bundle.uncertainty_thresholds, None if switch_step is not None else bundle.time_cap_s)
+    trace = {"t": [], "estimate": [], "std": []} if record_trace else None
+    est_n = std_n = np.zeros(pset.dim)
+    result = None
+    k = task_steps = 0
+    with torch.inference_mode():
+        while True:
+            if switcher.mode == switching.EXPLORE:
+                est, est_state = bundle.estimator.step(_t(obs), est_state)
+                est_n, std_n = est.mean[0].numpy().astype(float), est.var[0].sqrt().numpy().astype(float)
+                if trace is not None:
+                    trace["t"].append(k * dt)
+                    trace["estimate"].append(est_n.tolist())
+                    trace["std"].append(std_n.tolist())
+                if switch_step is not None and k >= min(switch_step, cap_steps):
+                    switcher.mode, switcher.reason = switching.TASK, switching.BY_TIME_CAP
+                    switcher.switch_time, switcher.estimate = k * dt, est_n.copy()
+                else:
+                    switcher.update(k * dt, est_n, std_n)
+            if switcher.mode == switching.EXPLORE:
+                action, _, _, hidden = bundle.exploration_policy.act(_t(obs), hidden, deterministic=True)
+            else:
+                latched = torch.as_tensor(switcher.estimate, dtype=torch.float32)[None]
+                action, _ = bundle.task_policy.act(stack, latched, goal, deterministic=True)
+                task_steps += 1
+            result = env.step(action[0].numpy())
+            k += 1
+            obs = result.obs
+            stack = hist.push(_t(obs), torch.zeros(1, dtype=torch.bool))
+            if result.terminated or result.truncated or result.diverged:
+                break
+            if task_steps >= horizon:
+                break
+    pose = env.sim.object_pose() if not result.diverged else (math.nan, math.nan, math.nan)
+    success = bool(result.success)
+    if not result.terminated and not result.diverged and (task_steps >= horizon or result.truncated):
+        success = task_rules.in_target(bundle.task, env.target, pose[:2])  # in the target at the horizon
+    latched = switcher.estimate if switcher.estimate is not None else est_n
+    half = 0.5 * (np.asarray(pset.high) - np.asarray(pset.low))
+    return EpisodeRecord(
+        success=success, failure=bool(result.failure), diverged=bool(result.diverged),
+        switched=switcher.reason == switching.BY_UNCERTAINTY,
+        switch_time_s=float(switcher.switch_time if switcher.switch_time is not None else k * dt),
+        true_properties=np.asarray(truth, dtype=float).tolist(),
+        estimated_properties=pset.denormalize(np.clip(latched, -1.0, 1.0)).tolist(),
+        uncertainties=(std_n * half).tolist(),
+        estimate_normalised=np.asarray(latched, dtype=float).tolist(),
+        uncertainty_normalised=std_n.tolist(),
+        final_object_xy=[float(pose[0]), float(pose[1])], steps=k, trace=trace,
+    )
+
+
+# -- parallel evaluation -----------------------------------------------------------------------
+_WORKER = {}
+
+
+def episode_env_config(task, time_cap_s, task_horizon_steps):
+    """The training environment of one-shot episodes: noise as in training, nominal start, and
+    a horizon covering the longest exploration plus the task phase."""
+    from drake_pns.config import EnvConfig
+
+    cap_steps = int(round(time_cap_s * layout.LAYOUTS[task].control_hz))
+    return EnvConfig(task=task, horizon_steps=cap_steps + task_horizon_steps + 1)
+
+
+def _init_worker(bundle, env_config, task_horizon_steps):
+    from drake_pns.envs.drake_env import ManipulationEnv
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    torch.set_num_threads(1)
+    _WORKER.update(bundle=bundle, env=ManipulationEnv(env_config), horizon=task_horizon_steps)
+
+
+def _run_one(job):
+    seed, index, switch_step, record_trace = job
+    rng = np.random.default_rng([seed, index])
+    return one_shot_episode(_WORKER["env"], _WORKER["bundle"], rng, switch_step=switch_step,
+                            record_trace=record_trace, task_horizon_steps=_WORKER["horizon"])
+
+
+def run_episodes(bundle, *, episodes, seed, switch_steps=None, workers=0, record_trace=False, progress=None,
+                 task_horizon_steps=0):
+    """`episodes` one-shot episodes (episode i draws everything from default_rng([seed, i]), so
+    results do not depend on the worker count). switch_steps: per-episode forced switch step or
+    None; task_horizon_steps: 0 = the task's 300. Returns a list of EpisodeRecord in episode order."""
+    horizon = task_horizon_steps or layout.LAYOUTS[bundle.task].horizon_steps
+    env_config = episode_env_config(bundle.task, bundle.time_cap_s, horizon)
+    jobs = [(seed, i, None if switch_steps is None else int(switch_steps[i]), record_trace) for i in range(episodes)]
+    workers = workers or os.cpu_count() or 1
+    if workers == 1:
+        _init_worker(bundle, env_config, horizon)
+        out = []
+        for j in jobs:
+            out.append(_run_one(j))
+            if progress:
+                progress(len(out), episodes)
+        return out
+    ctx = mp.get_context("spawn")
+    out = []
+    with ctx.Pool(min(workers, episodes), initializer=_init_worker, initargs=(bundle, env_config, horizon)) as pool:
+        for rec in pool.imap(_run_one, jobs, chunksize=4):
+            out.append(rec)
+            if progress:
+                progress(len(out), episodes)
+    return out
+
+
+def summarize(records, task, sim="training", wall_s=None):
+    """The `pns evaluate --json` summary (keys are a public interface, README)."""
+    pset = property_set(task)
+    n = len(records)
+    succ = np.array([r.success for r in records])
+    times = np.array([r.switch_time_s for r in records])
+    err = np.array([np.subtract(r.estimated_properties, r.true_properties) for r in records]).reshape(n, pset.dim)
+    lo, hi = wilson_interval(int(succ.sum()), n)
+    out = {
+        "success_rate": float(succ.mean()) if n else math.nan,
+        "success_rate_ci95": [float(lo), float(hi)],
+        "exploration_time_s_mean": float(times.mean()) if n else math.nan,
+        "exploration_time_s_p90": float(np.percentile(times, 90)) if n else math.nan,
+        "switched_rate": float(np.mean([r.switched for r in records])) if n else math.nan,
+        "per_property_rmse": {name: float(np.sqrt(np.mean(err[:, j] ** 2))) for j, name in enumerate(pset.names)},
+        "per_property_units": {s.name: s.unit for s in pset.specs},
+        "failure_rate": float(np.mean([r.failure for r in records])) if n else math.nan,
+        "diverged": int(sum(r.diverged for r in records)),
+        "episodes": n,
+        "sim": sim,
+        "task": task,
+    }
+    if wall_s is not None:
+        out["wall_s"] = round(float(wall_s), 1)
+    return out
+
+
+def evaluate_one_shot(bundle, *, episodes, seed, workers=0, progress=None, task_horizon_steps=0):
+    """Rule-switched one-shot episodes in the training simulator -> (summary dict, records)."""
+    t0 = time.perf_counter()
+    records = run_episodes(bundle, episodes=episodes, seed=seed, workers=workers, progress=progress,
+                           task_horizon_steps=task_horizon_steps)
+    return summarize(records, bundle.task, "training", time.perf_counter() - t0), records
+
+
+def records_to_jsonable(records):
+    return [asdict(r) for r in records]

@@ -1,0 +1,278 @@
+"""Stage 3: the exploration policy and the ensemble estimator, trained together (paper, Method
+"Learning of Exploration and Property Estimation").
+
+Per update: roll out the current exploration policy for `rollout_steps` steps in every
+environment (EnvConfig.mode = "exploration": episodes of `horizon_steps`, failure when the
+pusher leaves its workspace or the object leaves the exploration box), stepping the estimator
+ensemble online on every observation; the reward of a step is
+``drake_pns.learning.estimator.exploration_reward`` (r_estimation when every property's error,
+in normalised units, is under its task-informed threshold from stage 2; r_failure on a
+violation). Then one PPO update of the policy (recurrent: minibatches of whole environment
+columns, the LSTM state at the rollout start carried in) and `estimator_epochs` passes of the
+Gaussian NLL over the same rollout for every ensemble member (the paper trains the estimator on
+the newest policy's data at every update).
+
+The estimator sees exactly the observation the policy sees (the noisy 5-vector of
+``drake_pns.envs.observation``), one step at a time. Reward timing: the reward of step t is
+computed from the estimate after the observation that step produced; at an episode end (the
+next observation belongs to the new episode) from the last estimate of the ending episode.
+
+Run folder: config.yaml, exploration_policy.pt and estimator.pt (the latest update, written
+atomically every `checkpoint_every` updates and at the end), log.jsonl; `resume=True`
+continues from them.
+"""
+
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from drake_pns.config import EnvConfig, VecEnvConfig, dump_config
+from drake_pns.envs.observation import OBS_DIM, OBS_SCALE
+from drake_pns.learning.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
+from drake_pns.learning.estimator import EstimatorEnsemble, exploration_reward
+from drake_pns.learning.networks import ExplorationPolicyNet
+from drake_pns.learning.ppo import PPOConfig, compute_gae, ppo_update
+from drake_pns.properties import property_set
+from drake_pns.training.logs import StageLog
+
+EXPLORATION_STEPS = 60
+"""Exploration episode length [control steps] (2.5 s at 24 Hz): drake_pns.deployment's time cap."""
+
+
+@dataclass(frozen=True)
+class ExplorationConfig:
+    vec: VecEnvConfig = VecEnvConfig(
+        env=EnvConfig(task="striking", mode="exploration", horizon_steps=EXPLORATION_STEPS), num_envs=128
+    )
+    ppo: PPOConfig = PPOConfig(minibatch_size=64, num_epochs=5)
+    """minibatch_size counts environment columns of `rollout_steps` steps (64 x 64 = the
+    paper's batch of 4096 samples)."""
+    rollout_steps: int = 64
+    """Steps per environment between updates (paper: 64 for the exploration policy)."""
+    total_env_steps: int = 1_000_000
+    r_estimation: float = 1.0
+    """Reward per step while every property's error is under its threshold (value: ours)."""
+    r_failure: float = -5.0
+    """Reward of a step that violates the workspace or exploration box (ends the episode; ours)."""
+    estimator_kind: str = "lstm"
+    """'lstm' (paper) or 'transformer' (the paper's alternative)."""
+    ensemble_size: int = 5
+    estimator_learning_rate: float = 1e-3
+    estimator_epochs: int = 1
+    estimator_minibatch_envs: int = 64
+    checkpoint_every: int = 5
+    init_std: float = 1.0
+    tensorboard: bool = True
+    error_from_step: int = 24
+    """Per-property RMSE is logged over episode steps >= this (1 s), when exploration had time."""
+
+
+@dataclass
+class _State:
+    update: int = 0
+    env_steps: int = 0
+    wall_s: float = 0.0
+    history: list = field(default_factory=list)
+
+
+def make_exploration_policy(task, init_std=1.0):
+    return ExplorationPolicyNet(obs_dim=OBS_DIM, obs_mean=torch.zeros(OBS_DIM), obs_std=torch.tensor(OBS_SCALE),
+                                init_std=init_std)
+
+
+def make_estimator(task, kind="lstm", size=5, seed=0):
+    pset = property_set(task)
+    return EstimatorEnsemble.build(kind=kind, size=size, seed=seed, obs_dim=OBS_DIM, num_props=pset.dim,
+                                   obs_mean=torch.zeros(OBS_DIM), obs_std=torch.tensor(OBS_SCALE))
+
+
+def _member_kwargs(hparams):
+    keep = {k: v for k, v in hparams.items() if k not in ("kind", "size", "obs_dim", "num_props")}
+    return hparams["kind"], hparams["size"], keep
+
+
+def load_exploration_policy(path, task):
+    ckpt = load_checkpoint(path, "exploration_policy", task, property_set(task).names)
+    hp = ckpt["config"]["policy"]
+    policy = ExplorationPolicyNet(obs_dim=hp["obs_dim"], action_dim=hp["action_dim"], init_std=hp["init_std"],
+                                  lstm_size=hp["lstm_size"], hidden=tuple(hp["hidden"]))
+    _load_state(policy, ckpt["state_dict"]["policy"], path)
+    return policy.eval()
+
+
+def load_estimator(path, task):
+    pset = property_set(task)
+    ckpt = load_checkpoint(path, "estimator", task, pset.names)
+    kind, size, kwargs = _member_kwargs(ckpt["config"]["estimator"])
+    est = EstimatorEnsemble.build(kind=kind, size=size, obs_dim=OBS_DIM, num_props=pset.dim, **kwargs)
+    _load_state(est, ckpt["state_dict"]["estimator"], path)
+    return est.eval()
+
+
+def _load_state(module, state_dict, path):
+    try:
+        module.load_state_dict(state_dict)
+    except RuntimeError as err:  # shapes or keys of another network
+        raise CheckpointError(f"checkpoint {path}: weights do not fit the network ({err})") from err
+
+
+def _save(run_dir, policy, estimator, opt_pi, opt_est, state, task, config, thresholds):
+    pset = property_set(task)
+    common = {"train": asdict(config), "state": asdict(state), "thresholds": [float(t) for t in thresholds]}
+    save_checkpoint(run_dir / "estimator.pt", kind="estimator", task=task, property_names=list(pset.names),
+                    config={**common, "estimator": estimator.hparams},
+                    state_dict={"estimator": estimator.state_dict(), "optimizer": opt_est.state_dict()})
+    save_checkpoint(run_dir / "exploration_policy.pt", kind="exploration_policy", task=task,
+                    property_names=list(pset.names), config={**common, "policy": policy.hparams},
+                    state_dict={"policy": policy.state_dict(), "optimizer": opt_pi.state_dict()})
+
+
+def _index_hidden(hidden, idx):
+    return tuple(h[:, idx] for h in hidden)
+
+
+def train_exploration(config: ExplorationConfig, run_dir, thresholds, *, resume=False, progress=None, log=print):
+    """Train the explorer and the estimator; `thresholds` (P,) are the task-informed error
+    thresholds in normalised units (stage 2). Returns a summary dict."""
+    from drake_pns.envs.vec_env import VecEnv
+
+    task = config.vec.env.task
+    pset = property_set(task)
+    thresholds = torch.as_tensor(np.asarray(thresholds, dtype=float), dtype=torch.float32)
+    if thresholds.shape != (pset.dim,):
+        raise ValueError(f"need {pset.dim} error thresholds for {list(pset.names)}, got shape {tuple(thresholds.shape)}")
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    dump_config(config, run_dir / "config.yaml")
+    torch.manual_seed(config.vec.seed)
+    policy = make_exploration_policy(task, config.init_std)
+    estimator = make_estimator(task, config.estimator_kind, config.ensemble_size, seed=config.vec.seed + 17)
+    opt_pi = torch.optim.Adam(policy.parameters(), lr=config.ppo.learning_rate)
+    opt_est = torch.optim.Adam(estimator.parameters(), lr=config.estimator_learning_rate)
+    state = _State()
+    if resume and (run_dir / "exploration_policy.pt").is_file() and (run_dir / "estimator.pt").is_file():
+        cp = load_checkpoint(run_dir / "exploration_policy.pt", "exploration_policy", task, pset.names)
+        ce = load_checkpoint(run_dir / "estimator.pt", "estimator", task, pset.names)
+        policy.load_state_dict(cp["state_dict"]["policy"])
+        opt_pi.load_state_dict(cp["state_dict"]["optimizer"])
+        estimator.load_state_dict(ce["state_dict"]["estimator"])
+        opt_est.load_state_dict(ce["state_dict"]["optimizer"])
+        state = _State(**cp["config"]["state"])
+        log(f"resumed from {run_dir} at update {state.update}, {state.env_steps} env steps")
+    vec_cfg = replace(config.vec, seed=config.vec.seed + 1_000_003 * state.update)
+    N, T = vec_cfg.num_envs, config.rollout_steps
+    r_est, r_fail = config.r_estimation, config.r_failure
+    with VecEnv(vec_cfg) as env, StageLog(run_dir, config.tensorboard) as logger:
+        obs, extras = env.reset()
+        hidden = policy.initial_hidden(N)
+        est_pre = estimator.initial_state(N)  # estimator state before `obs` was fed
+        ep_step = torch.zeros(N, dtype=torch.long)
+        with torch.no_grad():
+            est_cur, est_post = estimator.step(obs, est_pre)
+        start = time.perf_counter() - state.wall_s
+        while state.env_steps < config.total_env_steps:
+            t0 = time.perf_counter()
+            h0 = policy.detach_hidden(hidden)
+            e0 = est_pre
+            buf = {k: [] for k in ("obs", "targets", "actions", "log_prob", "values", "mean", "rewards", "dones",
+                                   "time_outs")}
+            sq_err, n_err, accurate_end, failures, episodes = torch.zeros(pset.dim), 0, 0, 0, 0
+            for _ in range(T):
+                with torch.no_grad():
+                    mean, std, value, hidden_next = policy.step(obs, hidden)
+                    dist = torch.distributions.Normal(mean, std)
+                    action = dist.sample()
+                    log_prob = dist.log_prob(action).sum(-1)
+                truth = torch.as_tensor(pset.normalize(extras["properties"].numpy()), dtype=torch.float32)
+                for k, v in (("obs", obs), ("targets", truth), ("actions", action), ("log_prob", log_prob),
+                             ("values", value), ("mean", mean)):
+                    buf[k].append(v)
+                obs, _, dones, extras = env.step(action)
+                with torch.no_grad():
+                    est_pre_next = estimator.reset_state(est_post, dones)
+                    est_next, est_post = estimator.step(obs, est_pre_next)
+                stepped = torch.as_tensor(pset.normalize(extras["stepped_properties"].numpy()), dtype=torch.float32)
+                estimate = torch.where(dones[:, None], est_cur.mean, est_next.mean)
+                failed = extras["failure"]
+                reward = exploration_reward(estimate, stepped, thresholds, r_est, r_fail, failed)
+                buf["rewards"].append(reward)
+                buf["dones"].append(dones)
+                buf["time_outs"].append(extras["time_outs"])
+                err = estimate - stepped
+                late = ep_step + 1 >= config.error_from_step
+                sq_err += (err[late] ** 2).sum(0)
+                n_err += int(late.sum())
+                accurate = (err.abs() < thresholds).all(-1)
+                episodes += int(dones.sum())
+                failures += int((dones & failed).sum())
+                accurate_end += int((dones & ~failed & accurate).sum())
+                ep_step = torch.where(dones, 0, ep_step + 1)
+                hidden = policy.reset_hidden(hidden_next, dones)
+                est_pre, est_cur = est_pre_next, est_next
+            with torch.no_grad():
+                last_value = policy.value(obs, hidden)
+            data = {k: torch.stack(v) for k, v in buf.items()}  # (T, N, ...)
+            adv, ret = compute_gae(data["rewards"], data["values"], data["dones"], data["time_outs"], last_value,
+                                   config.ppo.gamma, config.ppo.lam)
+            rollout_s = time.perf_counter() - t0
+            # PPO over whole environment columns: batch tensors are env-major (N, T, ...).
+            std_old = policy.log_std.detach().exp().expand_as(data["mean"])
+            batch = {"actions": data["actions"].transpose(0, 1), "log_prob": data["log_prob"].T,
+                     "values": data["values"].T, "returns": ret.T, "advantages": adv.T,
+                     "mean": data["mean"].transpose(0, 1), "std": std_old.transpose(0, 1)}
+
+            def evaluate(idx, data=data, h0=h0):
+                m, s, v = policy(data["obs"][:, idx], data["dones"][:, idx], _index_hidden(h0, idx))
+                d = torch.distributions.Normal(m, s)
+                a = data["actions"][:, idx]
+                return (d.log_prob(a).sum(-1).T, d.entropy().sum(-1).T, v.T, m.transpose(0, 1),
+                        s.transpose(0, 1))
+
+            stats = ppo_update(evaluate, list(policy.parameters()), opt_pi, batch, config.ppo)
+            est_loss = _train_estimator(estimator, opt_est, data, e0, config)
+            state.update += 1
+            state.env_steps += T * N
+            state.wall_s = time.perf_counter() - start
+            rmse = (sq_err / max(n_err, 1)).sqrt()
+            entry = {"update": state.update, "env_steps": state.env_steps, "wall_s": round(state.wall_s, 1),
+                     "rollout_s": round(rollout_s, 2), "episodes": episodes,
+                     "failure_rate": failures / max(episodes, 1),
+                     "accurate_at_end_rate": accurate_end / max(episodes, 1),
+                     "mean_reward": float(data["rewards"].mean()), "estimator_nll": est_loss,
+                     "rmse_normalised": {n: round(float(v), 4) for n, v in zip(pset.names, rmse)},
+                     "action_std": float(policy.log_std.detach().exp().mean()), **stats}
+            logger.write(entry, state.env_steps)
+            if progress:
+                progress(state.env_steps, config.total_env_steps, entry)
+            if state.update % config.checkpoint_every == 0 or state.env_steps >= config.total_env_steps:
+                _save(run_dir, policy, estimator, opt_pi, opt_est, state, task, config, thresholds.tolist())
+    return {"env_steps": state.env_steps, "wall_s": state.wall_s, "updates": state.update}
+
+
+def _train_estimator(estimator, optimizer, data, state0, config):
+    """`estimator_epochs` passes of the members' summed NLL over the rollout, minibatches of
+    environment columns, each starting from the (detached) online state at the rollout start."""
+    obs, dones, targets = data["obs"], data["dones"], data["targets"]
+    n = obs.shape[1]
+    total, count = 0.0, 0
+    for _ in range(config.estimator_epochs):
+        for idx in torch.randperm(n).split(config.estimator_minibatch_envs):
+            sub_state = [_slice_state(s, idx) for s in state0]
+            loss = estimator.loss(obs[:, idx], dones[:, idx], targets[:, idx], state=sub_state)
+            optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(estimator.parameters(), 1.0)
+            optimizer.step()
+            total += loss.item() / len(estimator.members)
+            count += 1
+    return total / max(count, 1)
+
+
+def _slice_state(state, idx):
+    """A member state restricted to environments `idx`, detached (LSTM tuple or TransformerState)."""
+    if isinstance(state, tuple) and not hasattr(state, "_fields"):
+        return tuple(s[:, idx].detach() for s in state)
+    return type(state)(tuple(layer[idx].detach() for layer in state.layers), state.valid[idx], state.pos[idx])

@@ -1,0 +1,44 @@
+"""Per-stage training logs: one JSON line per update (log.jsonl) and the same scalars as
+TensorBoard events (tb/ in the stage's folder; `tensorboard --logdir runs/`)."""
+
+import json
+import numbers
+from pathlib import Path
+
+
+def _flatten(entry, prefix=""):
+    for k, v in entry.items():
+        if isinstance(v, dict):
+            yield from _flatten(v, f"{prefix}{k}/")
+        elif isinstance(v, numbers.Number) and not isinstance(v, bool):
+            yield f"{prefix}{k}", float(v)
+
+
+class StageLog:
+    """Append-only log of one stage; safe to reopen on resume (both files are appended)."""
+
+    def __init__(self, folder, tensorboard=True):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self._tb = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._tb = SummaryWriter(str(self.folder / "tb"))
+
+    def write(self, entry, step, name="log.jsonl"):
+        with open(self.folder / name, "a") as f:
+            f.write(json.dumps(entry) + "\n")
+        if self._tb is not None:
+            for key, value in _flatten(entry):
+                self._tb.add_scalar(key if name == "log.jsonl" else f"{Path(name).stem}/{key}", value, step)
+
+    def close(self):
+        if self._tb is not None:
+            self._tb.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

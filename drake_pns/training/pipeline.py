@@ -1,0 +1,265 @@
+"""The whole training pipeline of one task, stage by stage, into one run folder.
+
+Stages (STAGES, in order), each in its own sub-folder of the run folder:
+
+1. ``task_policy``: the privileged task policy (training/task_policy.py) -> task_policy/best.pt
+2. ``sensitivity``: task sensitivity, fits and task-informed error thresholds
+   (training/sensitivity_stage.py) -> sensitivity/sensitivity.json, sensitivity.png
+3. ``exploration``: exploration policy and ensemble estimator trained together on the
+   stage-2 thresholds (training/exploration_stage.py) -> exploration/*.pt
+4. ``uncertainty_thresholds``: one-shot episodes with the switch forced at a uniformly drawn
+   exploration step; the q-th percentile of the uncertainty at the switch over the successful
+   ones (drake_pns.uncertainty) -> uncertainty_thresholds/uncertainty_thresholds.json and
+   uncertainty_data.json; then the run's deploy/ folder is assembled (drake_pns.deployment
+   layout), loadable with ``load_bundle`` and by ``pns evaluate --checkpoints``.
+
+The run folder also holds the resolved config (config.yaml) and ``training_report.json``:
+per stage its wall-clock [s], env steps, status and outputs, written atomically after every
+stage. ``resume=True`` skips stages reported done and resumes an interrupted stage from its
+last checkpoint (stages 1 and 3 checkpoint as they go; stages 2 and 4 are short and rerun).
+"""
+
+import shutil
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from drake_pns import layout
+from drake_pns.config import ConfigError, dump_config
+from drake_pns.deployment import DEFAULT_TIME_CAP_S, FILES, PolicyBundle, file_id, save_bundle_manifest
+from drake_pns.io import write_json_atomic
+from drake_pns.properties import property_set
+from drake_pns.sensitivity import DEFAULT_P
+from drake_pns.training.exploration_stage import ExplorationConfig
+from drake_pns.training.sensitivity_stage import DEFAULT_LEVELS
+from drake_pns.training.task_policy import TaskPolicyConfig
+from drake_pns.uncertainty import DEFAULT_Q
+
+STAGES = ("task_policy", "sensitivity", "exploration", "uncertainty_thresholds")
+
+
+@dataclass(frozen=True)
+class SensitivityConfig:
+    levels: tuple = DEFAULT_LEVELS
+    """Error levels [normalised units]."""
+    episodes_per_level: int = 60
+    """Per property and level (95 % Wilson interval half-width <= 0.13 at 60)."""
+    seed: int = 777
+    p: float = DEFAULT_P
+    """Threshold where the fitted success falls to p x its maximum."""
+    num_envs: int = 64
+
+
+@dataclass(frozen=True)
+class ThresholdConfig:
+    episodes: int = 300
+    seed: int = 4_242
+    q: float = DEFAULT_Q
+    """Percentile [%] of the uncertainty at the switch over successful trials."""
+    min_switch_step: int = 0
+    """Forced switch steps are drawn uniformly from [min_switch_step, time cap]."""
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    task: str = "striking"
+    seed: int = 0
+    """The one seed: every stage's seeds are derived from it."""
+    time_cap_s: float = DEFAULT_TIME_CAP_S
+    task_policy: TaskPolicyConfig = TaskPolicyConfig()
+    sensitivity: SensitivityConfig = SensitivityConfig()
+    exploration: ExplorationConfig = ExplorationConfig()
+    thresholds: ThresholdConfig = ThresholdConfig()
+
+    def __post_init__(self):
+        if self.task not in ("striking", "edge_pushing"):
+            raise ConfigError(f"PipelineConfig.task: {self.task!r}; the pipeline trains striking or edge_pushing")
+        if self.time_cap_s <= 0:
+            raise ConfigError(f"PipelineConfig.time_cap_s must be > 0, got {self.time_cap_s}")
+
+    def resolved(self):
+        """A copy with the task and the derived seeds written into every stage's config."""
+        tp = self.task_policy
+        tp = replace(tp, vec=replace(tp.vec, env=replace(tp.vec.env, task=self.task), seed=self.seed))
+        ex = self.exploration
+        ex = replace(ex, vec=replace(ex.vec, env=replace(ex.vec.env, task=self.task), seed=self.seed + 1))
+        return replace(self, task_policy=tp, exploration=ex)
+
+
+@dataclass
+class _Report:
+    path: Path
+    stages: dict = field(default_factory=dict)
+
+    def load(self):
+        import json
+
+        if self.path.is_file():
+            self.stages = json.loads(self.path.read_text()).get("stages", {})
+        return self
+
+    def done(self, stage):
+        return self.stages.get(stage, {}).get("status") == "done"
+
+    def record(self, stage, **info):
+        self.stages[stage] = {**self.stages.get(stage, {}), **info}
+        total_wall = sum(s.get("wall_s", 0.0) for s in self.stages.values())
+        total_steps = sum(s.get("env_steps", 0) for s in self.stages.values())
+        write_json_atomic(self.path, {"stages": self.stages, "total_wall_s": round(total_wall, 1),
+                                      "total_env_steps": int(total_steps), "stage_order": list(STAGES)})
+
+
+def run_pipeline(config: PipelineConfig, run_dir, *, stages=None, resume=False, progress=None, log=print,
+                 workers=0):
+    """Run `stages` (default all, in order) into run_dir. progress(stage, done, total, info) is
+    called as a stage advances. Returns the report dict."""
+    cfg = config.resolved()
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    dump_config(cfg, run_dir / "config.yaml")
+    stages = list(stages or STAGES)
+    for s in stages:
+        if s not in STAGES:
+            raise ConfigError(f"unknown stage {s!r}; stages: {', '.join(STAGES)}")
+    report = _Report(run_dir / "training_report.json").load()
+    for stage in stages:
+        if resume and report.done(stage):
+            log(f"stage {stage}: done already (training_report.json), skipped")
+            continue
+        log(f"stage {stage}: started")
+        report.record(stage, status="running")
+        t0 = time.perf_counter()
+        info = STAGE_FUNCS[stage](cfg, run_dir, resume=resume, log=log, workers=workers,
+                                  progress=(lambda d, t, i=None, s=stage: progress(s, d, t, i)) if progress else None)
+        wall = time.perf_counter() - t0
+        if "wall_s" in info:  # stages 1 and 3 count their own wall time across resumes
+            wall = info.pop("wall_s")
+        report.record(stage, status="done", wall_s=round(float(wall), 1), **info)
+        log(f"stage {stage}: done in {wall:.0f} s")
+    return report.stages
+
+
+# -- stages ------------------------------------------------------------------------------------
+def _stage_task_policy(cfg, run_dir, *, resume, log, workers, progress):
+    from drake_pns.training.task_policy import train_task_policy
+
+    tp = cfg.task_policy
+    if workers:
+        tp = replace(tp, vec=replace(tp.vec, num_workers=workers))
+    out = run_dir / "task_policy"
+    summary = train_task_policy(tp, out, resume=resume, log=log,
+                                progress=(lambda d, t, i: progress(d, t, i)) if progress else None)
+    if not (out / "best.pt").is_file():  # evaluation disabled or never reached: keep the last
+        shutil.copyfile(out / "last.pt", out / "best.pt")
+    return {"env_steps": int(summary["env_steps"]), "wall_s": summary["wall_s"],
+            "best_eval_success": summary["best_eval_success"], "outputs": [str(out / "best.pt")]}
+
+
+def _stage_sensitivity(cfg, run_dir, *, resume, log, workers, progress):
+    from drake_pns.plotting import plot_sensitivity
+    from drake_pns.sensitivity import save_sensitivity
+    from drake_pns.training.sensitivity_stage import run_sensitivity
+    from drake_pns.training.task_policy import load_task_policy
+
+    sc = cfg.sensitivity
+    policy = load_task_policy(run_dir / "task_policy" / "best.pt", cfg.task)
+    out = run_dir / "sensitivity"
+    out.mkdir(parents=True, exist_ok=True)
+    steps = [0]
+    result = run_sensitivity(policy, cfg.task, levels=tuple(sc.levels), episodes_per_level=sc.episodes_per_level,
+                             seed=sc.seed + cfg.seed, num_envs=sc.num_envs, num_workers=workers,
+                             progress=(lambda d, t: progress(d, t)) if progress else None, p=sc.p,
+                             step_counter=steps, horizon_steps=cfg.task_policy.vec.env.horizon_steps)
+    save_sensitivity(out / "sensitivity.json", result)
+    plot_sensitivity(result, out / "sensitivity.png")
+    log("sensitivity thresholds [normalised]: " + ", ".join(
+        f"{n} {t:.3f}{' (saturated)' if ps.saturated else ''}"
+        for n, t, ps in zip(result.names, result.thresholds, result.properties)))
+    return {"env_steps": int(steps[0]), "thresholds": dict(zip(result.names, map(float, result.thresholds))),
+            "outputs": [str(out / "sensitivity.json"), str(out / "sensitivity.png")]}
+
+
+def _stage_exploration(cfg, run_dir, *, resume, log, workers, progress):
+    from drake_pns.sensitivity import load_sensitivity
+    from drake_pns.training.exploration_stage import train_exploration
+
+    pset = property_set(cfg.task)
+    sens = load_sensitivity(run_dir / "sensitivity" / "sensitivity.json", names=pset.names)
+    ex = cfg.exploration
+    if workers:
+        ex = replace(ex, vec=replace(ex.vec, num_workers=workers))
+    out = run_dir / "exploration"
+    summary = train_exploration(ex, out, sens.thresholds, resume=resume, log=log,
+                                progress=(lambda d, t, i: progress(d, t, i)) if progress else None)
+    return {"env_steps": int(summary["env_steps"]), "wall_s": summary["wall_s"],
+            "outputs": [str(out / "exploration_policy.pt"), str(out / "estimator.pt")]}
+
+
+def _stage_thresholds(cfg, run_dir, *, resume, log, workers, progress):
+    from drake_pns.evaluation import records_to_jsonable, run_episodes
+    from drake_pns.training.exploration_stage import load_estimator, load_exploration_policy
+    from drake_pns.training.task_policy import load_task_policy
+    from drake_pns.uncertainty import compute_thresholds, save_thresholds
+
+    pset = property_set(cfg.task)
+    tc = cfg.thresholds
+    est_path = run_dir / "exploration" / "estimator.pt"
+    bundle = PolicyBundle(
+        cfg.task, load_task_policy(run_dir / "task_policy" / "best.pt", cfg.task),
+        load_exploration_policy(run_dir / "exploration" / "exploration_policy.pt", cfg.task),
+        load_estimator(est_path, cfg.task), np.zeros(pset.dim), cfg.time_cap_s, file_id(est_path),
+    )
+    cap_steps = int(round(cfg.time_cap_s * layout.LAYOUTS[cfg.task].control_hz))
+    rng = np.random.default_rng([tc.seed, cfg.seed])
+    switch_steps = rng.integers(tc.min_switch_step, cap_steps + 1, size=tc.episodes)
+    records = run_episodes(bundle, episodes=tc.episodes, seed=tc.seed + cfg.seed, switch_steps=switch_steps,
+                           workers=workers, progress=(lambda d, t: progress(d, t)) if progress else None,
+                           task_horizon_steps=cfg.task_policy.vec.env.horizon_steps)
+    success = np.array([r.success for r in records])
+    if not success.any():
+        raise RuntimeError(f"uncertainty-threshold stage: none of {len(records)} one-shot episodes succeeded; "
+                           "no threshold can be computed (train the task policy longer)")
+    unc = np.array([r.uncertainty_normalised for r in records])
+    th = compute_thresholds(pset.names, unc, success, bundle.estimator_id, q=tc.q)
+    out = run_dir / "uncertainty_thresholds"
+    out.mkdir(parents=True, exist_ok=True)
+    save_thresholds(out / FILES["uncertainty_thresholds"], th)
+    write_json_atomic(out / "uncertainty_data.json", {
+        "property_names": list(pset.names), "switch_steps": switch_steps.tolist(),
+        "records": records_to_jsonable(records)})
+    deploy = assemble_deploy(cfg, run_dir)
+    env_steps = int(sum(r.steps for r in records))
+    log("uncertainty thresholds [normalised std]: " + ", ".join(
+        f"{n} {t:.3f}" for n, t in zip(pset.names, th.thresholds)) + f" ({int(success.sum())}/{len(records)} succeeded)")
+    return {"env_steps": env_steps, "thresholds": dict(zip(pset.names, map(float, th.thresholds))),
+            "success_rate_forced_switch": float(success.mean()), "outputs": [str(deploy)]}
+
+
+def assemble_deploy(cfg, run_dir):
+    """Copy the chosen checkpoints and files into run_dir/deploy (drake_pns.deployment layout)."""
+    deploy = Path(run_dir) / "deploy"
+    deploy.mkdir(parents=True, exist_ok=True)
+    sources = {
+        "task_policy": run_dir / "task_policy" / "best.pt",
+        "exploration_policy": run_dir / "exploration" / "exploration_policy.pt",
+        "estimator": run_dir / "exploration" / "estimator.pt",
+        "uncertainty_thresholds": run_dir / "uncertainty_thresholds" / FILES["uncertainty_thresholds"],
+        "sensitivity": run_dir / "sensitivity" / "sensitivity.json",
+    }
+    for key, src in sources.items():
+        shutil.copyfile(src, deploy / FILES[key])
+    shutil.copyfile(run_dir / "sensitivity" / "sensitivity.png", deploy / "sensitivity.png")
+    dump_config(cfg, deploy / "config.yaml")
+    save_bundle_manifest(deploy, cfg.task, cfg.time_cap_s)
+    return deploy
+
+
+STAGE_FUNCS = {
+    "task_policy": _stage_task_policy,
+    "sensitivity": _stage_sensitivity,
+    "exploration": _stage_exploration,
+    "uncertainty_thresholds": _stage_thresholds,
+}
+

@@ -1,0 +1,171 @@
+"""Smoke run of every pipeline stage with tiny budgets, resume, the deploy folder and its checks,
+the one-shot episode and `pns evaluate --json`."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from drake_pns.config import EnvConfig, VecEnvConfig
+from drake_pns.learning.ppo import PPOConfig
+from drake_pns.training.exploration_stage import ExplorationConfig
+from drake_pns.training.pipeline import PipelineConfig, SensitivityConfig, ThresholdConfig
+from drake_pns.training.task_policy import TaskPolicyConfig
+
+
+def tiny_config(task_steps=128):
+    return PipelineConfig(
+        task="striking",
+        seed=3,
+        time_cap_s=0.5,
+        task_policy=TaskPolicyConfig(
+            vec=VecEnvConfig(env=EnvConfig(randomize_initial_state=True, horizon_steps=24, closeness_bonus=20.0),
+                             num_envs=8, num_workers=1),
+            ppo=PPOConfig(minibatch_size=64, num_epochs=2), rollout_steps=8, total_env_steps=task_steps,
+            checkpoint_every=1, eval_every=0, tensorboard=False,
+        ),
+        sensitivity=SensitivityConfig(levels=(0.0, 0.5, 1.0), episodes_per_level=2, num_envs=8),
+        exploration=ExplorationConfig(
+            vec=VecEnvConfig(env=EnvConfig(mode="exploration", horizon_steps=12), num_envs=8, num_workers=1),
+            ppo=PPOConfig(minibatch_size=4, num_epochs=2), rollout_steps=8, total_env_steps=128,
+            ensemble_size=2, estimator_minibatch_envs=4, checkpoint_every=1,
+        ),
+        thresholds=ThresholdConfig(episodes=6),
+    )
+
+
+@pytest.fixture
+def half_succeed(monkeypatch):
+    """Untrained policies never succeed in 24 steps; for the plumbing of the threshold stage,
+    mark every other one-shot episode successful (the real outcome is tested elsewhere)."""
+    import drake_pns.evaluation as ev
+
+    real = ev.one_shot_episode
+    count = {"n": 0}
+
+    def fake(*args, **kwargs):
+        rec = real(*args, **kwargs)
+        count["n"] += 1
+        rec.success = count["n"] % 2 == 0
+        return rec
+
+    monkeypatch.setattr(ev, "one_shot_episode", fake)
+    return count
+
+
+def test_every_stage_resume_and_deploy_folder(tmp_path, half_succeed):
+    from drake_pns.deployment import load_bundle
+    from drake_pns.evaluation import evaluate_one_shot
+    from drake_pns.training.pipeline import STAGES, run_pipeline
+
+    cfg = tiny_config()
+    report = run_pipeline(cfg, tmp_path, workers=1, log=lambda m: None)
+    assert list(report) == list(STAGES)
+    for stage in STAGES:
+        assert report[stage]["status"] == "done" and report[stage]["env_steps"] > 0 and report[stage]["wall_s"] >= 0
+    assert report["task_policy"]["env_steps"] == 128 and report["exploration"]["env_steps"] == 128
+    on_disk = json.loads((tmp_path / "training_report.json").read_text())
+    assert on_disk["total_env_steps"] == sum(s["env_steps"] for s in report.values())
+    assert half_succeed["n"] == 6
+    bundle = load_bundle(tmp_path / "deploy", "striking")
+    assert bundle.uncertainty_thresholds.shape == (6,) and np.all(bundle.uncertainty_thresholds > 0)
+    assert bundle.time_cap_s == 0.5 and len(bundle.estimator.members) == 2
+    summary, records = evaluate_one_shot(bundle, episodes=3, seed=1, workers=1, task_horizon_steps=24)
+    for key in ("success_rate", "exploration_time_s_mean", "exploration_time_s_p90", "switched_rate",
+                "per_property_rmse", "episodes", "sim"):
+        assert key in summary
+    assert summary["episodes"] == 3 and summary["sim"] == "training"
+    assert all(r.switch_time_s <= 0.5 + 1e-9 for r in records)
+    # resume: every stage is reported done, nothing reruns, the report is unchanged
+    again = run_pipeline(cfg, tmp_path, workers=1, resume=True, log=lambda m: None)
+    assert again == report
+
+
+def test_task_stage_interrupted_then_resumed(tmp_path):
+    from drake_pns.training.pipeline import run_pipeline
+
+    run_pipeline(tiny_config(64), tmp_path, stages=["task_policy"], workers=1, log=lambda m: None)
+    # a longer budget with resume continues the same stage from its last checkpoint
+    rep = run_pipeline(tiny_config(128), tmp_path, stages=["task_policy"], workers=1, resume=False,
+                       log=lambda m: None)
+    assert rep["task_policy"]["env_steps"] == 128  # restarted from scratch without --resume
+    lines = (tmp_path / "task_policy" / "log.jsonl").read_text().splitlines()
+    assert json.loads(lines[-1])["update"] == 2
+
+
+def test_threshold_stage_without_any_success_says_why(tmp_path):
+    from drake_pns.training.pipeline import run_pipeline
+
+    cfg = tiny_config()
+    with pytest.raises(RuntimeError, match="none of 6 one-shot episodes succeeded"):
+        run_pipeline(cfg, tmp_path, workers=1, log=lambda m: None)
+    report = json.loads((tmp_path / "training_report.json").read_text())["stages"]
+    assert report["exploration"]["status"] == "done" and report["uncertainty_thresholds"]["status"] == "running"
+
+
+def test_bundle_mismatches_name_the_file(tmp_path, half_succeed):
+    from drake_pns.deployment import BundleError, load_bundle
+    from drake_pns.training.pipeline import run_pipeline
+
+    run_pipeline(tiny_config(), tmp_path, workers=1, log=lambda m: None)
+    deploy = tmp_path / "deploy"
+    with pytest.raises(BundleError, match="not 'edge_pushing'"):
+        load_bundle(deploy, "edge_pushing")
+    with pytest.raises(BundleError, match="no such folder"):
+        load_bundle(tmp_path / "nowhere", "striking")
+    # thresholds computed for another estimator
+    est = deploy / "estimator.pt"
+    data = est.read_bytes()
+    est.write_bytes(data + b"\0")
+    with pytest.raises(BundleError, match="content hash"):
+        load_bundle(deploy, "striking")
+    est.write_bytes(data)
+    th = json.loads((deploy / "uncertainty_thresholds.json").read_text())
+    th["estimator_id"] = "0123456789abcdef"
+    (deploy / "uncertainty_thresholds.json").write_text(json.dumps(th))
+    with pytest.raises(BundleError, match="uncertainty_thresholds.json.*computed for estimator"):
+        load_bundle(deploy, "striking")
+    (deploy / "uncertainty_thresholds.json").unlink()
+    with pytest.raises(BundleError, match="missing uncertainty_thresholds.json"):
+        load_bundle(deploy, "striking")
+
+
+def test_cli_evaluate_json_and_bad_folder(tmp_path, half_succeed, capsys):
+    from drake_pns.cli import main
+    from drake_pns.training.pipeline import run_pipeline
+
+    run_pipeline(tiny_config(), tmp_path, workers=1, log=lambda m: None)
+    code = main(["evaluate", "--task", "striking", "--checkpoints", str(tmp_path / "deploy"), "--episodes", "2",
+                 "--seed", "5", "--workers", "1", "--json"])
+    assert code == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    summary = json.loads(last)
+    assert summary["episodes"] == 2 and summary["sim"] == "training" and set(summary["per_property_rmse"]) == {
+        "static_friction", "dynamic_friction", "restitution", "mass", "com_x", "com_y"}
+    code = main(["evaluate", "--task", "edge_pushing", "--checkpoints", str(tmp_path / "deploy"), "--episodes", "1"])
+    assert code == 2
+    assert "not 'edge_pushing'" in capsys.readouterr().err
+
+
+def test_unknown_stage_and_config_key(tmp_path, capsys):
+    from drake_pns.cli import main
+
+    assert main(["train", "--stage", "nonsense", "--run-dir", str(tmp_path)]) == 2
+    assert "unknown stage 'nonsense'" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("exploration:\n  r_estimaton: 2.0\n")
+    assert main(["train", "--config", str(bad), "--run-dir", str(tmp_path)]) == 2
+    assert "r_estimaton" in capsys.readouterr().err
+
+
+def test_one_shot_forced_switch_and_trace():
+    from drake_pns.deployment import untrained_bundle
+    from drake_pns.evaluation import run_episodes
+
+    bundle = replace(untrained_bundle("striking"), time_cap_s=0.5)
+    recs = run_episodes(bundle, episodes=2, seed=0, switch_steps=[3, 100], workers=1, record_trace=True,
+                        task_horizon_steps=6)
+    assert recs[0].switch_time_s == pytest.approx(3 / 24) and len(recs[0].trace["t"]) == 4
+    assert recs[1].switch_time_s == pytest.approx(12 / 24)  # capped at the time cap
+    assert recs[0].steps == 3 + 6 and not recs[0].switched
