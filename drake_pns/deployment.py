@@ -4,7 +4,7 @@ A checkpoint folder (``models/checkpoints/<task>/`` for the shipped ones, or a p
 ``deploy/`` folder) holds::
 
     bundle.json                  manifest: task, property names, time cap [s], file names,
-                                 estimator_id (hash of estimator.pt)
+                                 estimator_id (hash of the estimator's weights)
     task_policy.pt               kind "task_policy"        (drake_pns.learning.checkpoints)
     exploration_policy.pt        kind "exploration_policy"
     estimator.pt                 kind "estimator"
@@ -71,9 +71,16 @@ class PolicyBundle:
         return property_set(self.task).names
 
 
-def file_id(path):
-    """Short content hash of a file (identifies an estimator for its thresholds)."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+def weights_id(module):
+    """Short hash of a module's weights (names, shapes, values): identifies an estimator for
+    its uncertainty thresholds, whatever file it was saved in (optimizer state excluded)."""
+    h = hashlib.sha256()
+    for name, tensor in sorted(module.state_dict().items()):
+        t = tensor.detach().cpu().contiguous()
+        h.update(name.encode())
+        h.update(str(tuple(t.shape)).encode())
+        h.update(t.numpy().tobytes())
+    return h.hexdigest()[:16]
 
 
 def untrained_bundle(task, seed=0, thresholds=None, time_cap_s=DEFAULT_TIME_CAP_S, estimator_kind="lstm"):
@@ -94,11 +101,13 @@ def untrained_bundle(task, seed=0, thresholds=None, time_cap_s=DEFAULT_TIME_CAP_
 
 def save_bundle_manifest(folder, task, time_cap_s):
     """Write bundle.json for the files already in `folder` (estimator.pt must exist)."""
+    from drake_pns.training.exploration_stage import load_estimator
+
     folder = Path(folder)
     write_json_atomic(folder / "bundle.json", {
         "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "task": task,
         "property_names": list(property_set(task).names), "time_cap_s": float(time_cap_s),
-        "files": FILES, "estimator_id": file_id(folder / FILES["estimator"]),
+        "files": FILES, "estimator_id": weights_id(load_estimator(folder / FILES["estimator"], task)),
     })
 
 
@@ -126,9 +135,10 @@ def load_bundle(folder, task):
         if not (folder / name).is_file():
             raise BundleError(f"checkpoint folder {folder}: missing {name} ({key})")
     est_path = folder / FILES["estimator"]
-    est_id = file_id(est_path)
+    estimator = load_estimator(est_path, task)
+    est_id = weights_id(estimator)
     if est_id != m["estimator_id"]:
-        raise BundleError(f"{est_path}: content hash {est_id} differs from bundle.json's {m['estimator_id']}")
+        raise BundleError(f"{est_path}: weights hash {est_id} differs from bundle.json's {m['estimator_id']}")
     try:
         th = load_thresholds(folder / FILES["uncertainty_thresholds"], names=names, estimator_id=est_id)
     except ValueError as err:
@@ -137,7 +147,7 @@ def load_bundle(folder, task):
         task,
         load_task_policy(folder / FILES["task_policy"], task),
         load_exploration_policy(folder / FILES["exploration_policy"], task),
-        load_estimator(est_path, task),
+        estimator,
         th.thresholds,
         float(m["time_cap_s"]),
         est_id,

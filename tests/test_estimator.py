@@ -251,6 +251,9 @@ def test_exploration_reward_cases():
         torch.zeros(1, dtype=torch.bool),
     )
     assert r.tolist() == [0.0]
+    # partial credit: + 0.5 x the fraction of properties under threshold, never on a failure
+    r = exploration_reward(est, truth, thr, 1.0, -2.0, failed, partial=0.5)
+    assert r.tolist() == [1.5, 0.25, -2.0, 0.0]
 
 
 def test_normalised_thresholds():

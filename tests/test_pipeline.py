@@ -83,15 +83,19 @@ def test_every_stage_resume_and_deploy_folder(tmp_path, half_succeed):
 
 
 def test_task_stage_interrupted_then_resumed(tmp_path):
+    from drake_pns.config import ConfigError
     from drake_pns.training.pipeline import run_pipeline
 
     run_pipeline(tiny_config(64), tmp_path, stages=["task_policy"], workers=1, log=lambda m: None)
-    # a longer budget with resume continues the same stage from its last checkpoint
-    rep = run_pipeline(tiny_config(128), tmp_path, stages=["task_policy"], workers=1, resume=False,
+    # starting afresh over a run's checkpoint would mix two runs' logs: refused
+    with pytest.raises(ConfigError, match="already holds a checkpoint"):
+        run_pipeline(tiny_config(128), tmp_path, stages=["task_policy"], workers=1, log=lambda m: None)
+    # a larger budget with resume continues the same stage from its last checkpoint
+    rep = run_pipeline(tiny_config(128), tmp_path, stages=["task_policy"], workers=1, resume=True,
                        log=lambda m: None)
-    assert rep["task_policy"]["env_steps"] == 128  # restarted from scratch without --resume
-    lines = (tmp_path / "task_policy" / "log.jsonl").read_text().splitlines()
-    assert json.loads(lines[-1])["update"] == 2
+    assert rep["task_policy"]["env_steps"] == 128
+    lines = [json.loads(x) for x in (tmp_path / "task_policy" / "log.jsonl").read_text().splitlines()]
+    assert [e["update"] for e in lines] == [1, 2]  # 64 steps per update of 8 envs x 8 steps
 
 
 def test_threshold_stage_without_any_success_says_why(tmp_path):
@@ -114,11 +118,16 @@ def test_bundle_mismatches_name_the_file(tmp_path, half_succeed):
         load_bundle(deploy, "edge_pushing")
     with pytest.raises(BundleError, match="no such folder"):
         load_bundle(tmp_path / "nowhere", "striking")
-    # thresholds computed for another estimator
+    # an estimator replaced by another one (other weights) after the thresholds were computed
+    import torch
+
     est = deploy / "estimator.pt"
     data = est.read_bytes()
-    est.write_bytes(data + b"\0")
-    with pytest.raises(BundleError, match="content hash"):
+    ckpt = torch.load(est, weights_only=True)
+    key = next(iter(ckpt["state_dict"]["estimator"]))
+    ckpt["state_dict"]["estimator"][key] += 0.01
+    torch.save(ckpt, est)
+    with pytest.raises(BundleError, match="weights hash"):
         load_bundle(deploy, "striking")
     est.write_bytes(data)
     th = json.loads((deploy / "uncertainty_thresholds.json").read_text())

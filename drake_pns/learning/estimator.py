@@ -330,12 +330,17 @@ class EstimatorEnsemble(nn.Module):
 
 
 # -- exploration reward ------------------------------------------------------------------------
-def exploration_reward(estimate_normalised, truth_normalised, thresholds, r_estimation, r_failure, failed):
+def exploration_reward(estimate_normalised, truth_normalised, thresholds, r_estimation, r_failure, failed,
+                       partial=0.0):
     """The paper's r_exp (Method, eq. "exploration reward function"), the one definition.
 
     r_exp = r_failure      where the step violated the workspace (`failed`, (N,) bool),
             r_estimation   else where for every property j |phi*_j - phi_hat_j| < eps_threshold,j,
-            0              otherwise.
+            0              otherwise,
+    plus, where not failed, ``partial`` x the fraction of properties whose error is under its
+    threshold (our shaping, 0 = the paper's reward: with six thresholds the indicator stays 0
+    until the estimator is good at everything, and the explorer then learns only to avoid
+    failures, i.e. to keep still).
     The paper's case equation reads "r_failure otherwise", but its text gives r_failure for
     workspace violations only; a violation takes precedence over an accurate estimate.
     estimate_normalised, truth_normalised (N, P); thresholds (P,) in the same normalised units
@@ -344,9 +349,10 @@ def exploration_reward(estimate_normalised, truth_normalised, thresholds, r_esti
     thresholds = torch.as_tensor(
         thresholds, dtype=estimate_normalised.dtype, device=estimate_normalised.device
     )
-    accurate = ((truth_normalised - estimate_normalised).abs() < thresholds).all(-1)
+    under = (truth_normalised - estimate_normalised).abs() < thresholds
+    accurate = under.all(-1)
     zero = torch.zeros_like(estimate_normalised[..., 0])
-    reward = torch.where(accurate, zero + r_estimation, zero)
+    reward = torch.where(accurate, zero + r_estimation, zero) + partial * under.to(zero.dtype).mean(-1)
     return torch.where(failed.bool(), zero + r_failure, reward)
 
 

@@ -42,6 +42,19 @@ class PPOConfig:
     above 2x this value and multiplied by 1.5 below half of it; 0 keeps the rate fixed."""
     min_learning_rate: float = 5e-5
     max_learning_rate: float = 1e-3
+    schedule: str = "adaptive"
+    """'adaptive' (the KL rule above) or 'linear': the rate falls linearly from learning_rate to
+    final_fraction x learning_rate over the run (the caller passes the progress), KL unused."""
+    final_fraction: float = 0.1
+
+    def __post_init__(self):
+        if self.schedule not in ("adaptive", "linear"):
+            raise ValueError(f"PPOConfig.schedule must be 'adaptive' or 'linear', got {self.schedule!r}")
+
+    def scheduled_rate(self, progress):
+        """The 'linear' schedule's rate at progress in [0, 1] (fraction of the budget done)."""
+        p = min(max(float(progress), 0.0), 1.0)
+        return self.learning_rate * (1.0 - (1.0 - self.final_fraction) * p)
 
 
 def compute_gae(rewards, values, dones, time_outs, last_values, gamma, lam):
@@ -66,13 +79,14 @@ def compute_gae(rewards, values, dones, time_outs, last_values, gamma, lam):
     return advantages, advantages + values
 
 
-def ppo_update(evaluate, parameters, optimizer, batch, config: PPOConfig, generator=None):
+def ppo_update(evaluate, parameters, optimizer, batch, config: PPOConfig, generator=None, progress=None):
     """One PPO update over a flattened rollout.
 
     evaluate(indices) -> (log_prob (B,), entropy (B,), value (B,), mean (B, A), std (B, A)) for the
     samples at `indices` (the caller holds the inputs). batch: dict with 'actions', 'log_prob',
     'values', 'returns', 'advantages', 'mean', 'std' over S samples. Returns mean statistics and
-    the (possibly adapted) learning rate.
+    the (possibly adapted) learning rate. progress: fraction of the run done, for the 'linear'
+    schedule (which sets the rate before the update).
     """
     S = batch["advantages"].shape[0]
     adv = batch["advantages"]
@@ -80,6 +94,10 @@ def ppo_update(evaluate, parameters, optimizer, batch, config: PPOConfig, genera
     stats = {"surrogate": 0.0, "value": 0.0, "entropy": 0.0, "kl": 0.0}
     updates = 0
     lr = optimizer.param_groups[0]["lr"]
+    if config.schedule == "linear" and progress is not None:
+        lr = config.scheduled_rate(progress)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
     for _ in range(config.num_epochs):
         order = torch.randperm(S, generator=generator)
         epoch_kl, epoch_steps = 0.0, 0
@@ -106,7 +124,7 @@ def ppo_update(evaluate, parameters, optimizer, batch, config: PPOConfig, genera
             epoch_kl += kl.item()
             epoch_steps += 1
             updates += 1
-        if config.desired_kl > 0:
+        if config.schedule == "adaptive" and config.desired_kl > 0:
             epoch_kl /= max(epoch_steps, 1)
             if epoch_kl > 2.0 * config.desired_kl:
                 lr = max(config.min_learning_rate, lr / 1.5)

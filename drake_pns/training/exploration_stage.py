@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from drake_pns.config import EnvConfig, VecEnvConfig, dump_config
+from drake_pns.config import ConfigError, EnvConfig, VecEnvConfig, dump_config
 from drake_pns.envs.observation import OBS_DIM, OBS_SCALE
 from drake_pns.learning.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 from drake_pns.learning.estimator import EstimatorEnsemble, exploration_reward
@@ -57,6 +57,9 @@ class ExplorationConfig:
     """Reward per step while every property's error is under its threshold (value: ours)."""
     r_failure: float = -5.0
     """Reward of a step that violates the workspace or exploration box (ends the episode; ours)."""
+    r_partial: float = 0.5
+    """Shaping: + r_partial x the fraction of properties under their threshold, per step
+    (exploration_reward's `partial`; 0 = the paper's reward only)."""
     estimator_kind: str = "lstm"
     """'lstm' (paper) or 'transformer' (the paper's alternative)."""
     ensemble_size: int = 5
@@ -145,6 +148,9 @@ def train_exploration(config: ExplorationConfig, run_dir, thresholds, *, resume=
     if thresholds.shape != (pset.dim,):
         raise ValueError(f"need {pset.dim} error thresholds for {list(pset.names)}, got shape {tuple(thresholds.shape)}")
     run_dir = Path(run_dir)
+    if not resume and (run_dir / "exploration_policy.pt").exists():
+        raise ConfigError(f"{run_dir} already holds a checkpoint (exploration_policy.pt); pass resume=True (pns train --resume) "
+                          "to continue it, or choose another run folder")
     run_dir.mkdir(parents=True, exist_ok=True)
     dump_config(config, run_dir / "config.yaml")
     torch.manual_seed(config.vec.seed)
@@ -197,7 +203,7 @@ def train_exploration(config: ExplorationConfig, run_dir, thresholds, *, resume=
                 stepped = torch.as_tensor(pset.normalize(extras["stepped_properties"].numpy()), dtype=torch.float32)
                 estimate = torch.where(dones[:, None], est_cur.mean, est_next.mean)
                 failed = extras["failure"]
-                reward = exploration_reward(estimate, stepped, thresholds, r_est, r_fail, failed)
+                reward = exploration_reward(estimate, stepped, thresholds, r_est, r_fail, failed, config.r_partial)
                 buf["rewards"].append(reward)
                 buf["dones"].append(dones)
                 buf["time_outs"].append(extras["time_outs"])

@@ -28,7 +28,7 @@ import numpy as np
 
 from drake_pns import layout
 from drake_pns.config import ConfigError, dump_config
-from drake_pns.deployment import DEFAULT_TIME_CAP_S, FILES, PolicyBundle, file_id, save_bundle_manifest
+from drake_pns.deployment import DEFAULT_TIME_CAP_S, FILES, PolicyBundle, save_bundle_manifest, weights_id
 from drake_pns.io import write_json_atomic
 from drake_pns.properties import property_set
 from drake_pns.sensitivity import DEFAULT_P
@@ -138,6 +138,8 @@ def run_pipeline(config: PipelineConfig, run_dir, *, stages=None, resume=False, 
             wall = info.pop("wall_s")
         report.record(stage, status="done", wall_s=round(float(wall), 1), **info)
         log(f"stage {stage}: done in {wall:.0f} s")
+        if (run_dir / "deploy").is_dir():
+            shutil.copyfile(report.path, run_dir / "deploy" / "training_report.json")
     return report.stages
 
 
@@ -205,11 +207,11 @@ def _stage_thresholds(cfg, run_dir, *, resume, log, workers, progress):
 
     pset = property_set(cfg.task)
     tc = cfg.thresholds
-    est_path = run_dir / "exploration" / "estimator.pt"
+    estimator = load_estimator(run_dir / "exploration" / "estimator.pt", cfg.task)
     bundle = PolicyBundle(
         cfg.task, load_task_policy(run_dir / "task_policy" / "best.pt", cfg.task),
         load_exploration_policy(run_dir / "exploration" / "exploration_policy.pt", cfg.task),
-        load_estimator(est_path, cfg.task), np.zeros(pset.dim), cfg.time_cap_s, file_id(est_path),
+        estimator, np.zeros(pset.dim), cfg.time_cap_s, weights_id(estimator),
     )
     cap_steps = int(round(cfg.time_cap_s * layout.LAYOUTS[cfg.task].control_hz))
     rng = np.random.default_rng([tc.seed, cfg.seed])
@@ -249,11 +251,26 @@ def assemble_deploy(cfg, run_dir):
         "sensitivity": run_dir / "sensitivity" / "sensitivity.json",
     }
     for key, src in sources.items():
-        shutil.copyfile(src, deploy / FILES[key])
+        if src.suffix == ".pt":
+            _copy_weights_only(src, deploy / FILES[key])
+        else:
+            shutil.copyfile(src, deploy / FILES[key])
     shutil.copyfile(run_dir / "sensitivity" / "sensitivity.png", deploy / "sensitivity.png")
     dump_config(cfg, deploy / "config.yaml")
     save_bundle_manifest(deploy, cfg.task, cfg.time_cap_s)
     return deploy
+
+
+def _copy_weights_only(src, dst):
+    """Re-save a checkpoint without its optimizer state (the shipped files stay small)."""
+    import torch
+
+    from drake_pns.learning.checkpoints import save_checkpoint
+
+    ckpt = torch.load(src, map_location="cpu", weights_only=True)
+    weights = {k: v for k, v in ckpt["state_dict"].items() if k != "optimizer"}
+    save_checkpoint(dst, kind=ckpt["kind"], task=ckpt["task"], property_names=ckpt["property_names"],
+                    config=ckpt["config"], state_dict=weights)
 
 
 STAGE_FUNCS = {

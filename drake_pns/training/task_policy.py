@@ -16,7 +16,7 @@ from pathlib import Path
 import torch
 
 from drake_pns import layout
-from drake_pns.config import EnvConfig, VecEnvConfig, dump_config
+from drake_pns.config import ConfigError, EnvConfig, VecEnvConfig, dump_config
 from drake_pns.envs.observation import OBS_SCALE
 from drake_pns.learning.checkpoints import load_checkpoint, save_checkpoint
 from drake_pns.learning.networks import ObservationHistory, TaskPolicyNet
@@ -31,7 +31,9 @@ class TaskPolicyConfig:
         env=EnvConfig(task="striking", randomize_initial_state=True, object_xy_noise=0.06, closeness_bonus=20.0),
         num_envs=256,
     )
-    ppo: PPOConfig = PPOConfig(minibatch_size=1024)
+    ppo: PPOConfig = PPOConfig(minibatch_size=1024, schedule="linear")
+    """Linear decay 3e-4 -> 3e-5: the adaptive-KL rule throttled the rate as the action std
+    shrank (KL grows as 1/std^2 for the same step of the mean), to its floor by 2.3 M steps."""
     rollout_steps: int = 16
     """Steps per environment between updates (paper: 16 for the task policy)."""
     total_env_steps: int = 6_000_000
@@ -45,7 +47,8 @@ class TaskPolicyConfig:
     the checkpoint with the highest evaluated success rate. 0 disables."""
     eval_episodes: int = 100
     eval_seed: int = 999_331
-    init_std: float = 1.0
+    init_std: float = 0.6
+    """Initial action std (normalised units; actions are clipped to [-1, 1])."""
     tensorboard: bool = True
     """Also write the logged scalars as TensorBoard events (run folder's tb/)."""
     reward_scale: float = 0.1
@@ -85,6 +88,9 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
     task = config.vec.env.task
     pset = property_set(task)
     run_dir = Path(run_dir)
+    if not resume and (run_dir / "last.pt").exists():
+        raise ConfigError(f"{run_dir} already holds a checkpoint (last.pt); pass resume=True (pns train --resume) "
+                          "to continue it, or choose another run folder")
     run_dir.mkdir(parents=True, exist_ok=True)
     dump_config(config, run_dir / "config.yaml")
     torch.manual_seed(config.vec.seed)
@@ -143,7 +149,8 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
                 d = torch.distributions.Normal(m, s)
                 return d.log_prob(flat["actions"][idx]).sum(-1), d.entropy().sum(-1), v, m, s.expand_as(m)
 
-            stats = ppo_update(evaluate, list(policy.parameters()), optimizer, batch, config.ppo)
+            stats = ppo_update(evaluate, list(policy.parameters()), optimizer, batch, config.ppo,
+                               progress=state.env_steps / config.total_env_steps)
             state.update += 1
             state.env_steps += T * N
             state.wall_s = time.perf_counter() - start
