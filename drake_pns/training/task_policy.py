@@ -6,6 +6,10 @@ environments, then a PPO update. The run folder holds the resolved config, `last
 (written atomically every `checkpoint_every` updates and at the end), `best.pt` (highest
 success rate over the training episodes of the last `success_window` updates) and
 `log.jsonl`; `resume=True` continues from `last.pt`.
+
+CartPole (paper, appendix "Training setup": "default training settings") has no goal: its
+policy reads the last 5 of CartPoleEnv's 4-dim observations and the 4 normalised properties
+(goal_dim 0); `cartpole_task_policy_config()` holds its PPO settings.
 """
 
 import math
@@ -31,9 +35,10 @@ class TaskPolicyConfig:
         env=EnvConfig(task="striking", randomize_initial_state=True, object_xy_noise=0.06, closeness_bonus=20.0),
         num_envs=256,
     )
-    ppo: PPOConfig = PPOConfig(minibatch_size=1024, schedule="linear")
-    """Linear decay 3e-4 -> 3e-5: the adaptive-KL rule throttled the rate as the action std
-    shrank (KL grows as 1/std^2 for the same step of the mean), to its floor by 2.3 M steps."""
+    ppo: PPOConfig = PPOConfig(minibatch_size=1024)
+    """Adaptive KL adapted per epoch (PPOConfig). Measured alternative: a linear decay
+    3e-4 -> 3e-5 with init_std 0.6 learned slower (success over the training window 0.11 vs 0.33
+    at 1.4 M steps), so it is not the default."""
     rollout_steps: int = 16
     """Steps per environment between updates (paper: 16 for the task policy)."""
     total_env_steps: int = 6_000_000
@@ -47,7 +52,7 @@ class TaskPolicyConfig:
     the checkpoint with the highest evaluated success rate. 0 disables."""
     eval_episodes: int = 100
     eval_seed: int = 999_331
-    init_std: float = 0.6
+    init_std: float = 1.0
     """Initial action std (normalised units; actions are clipped to [-1, 1])."""
     tensorboard: bool = True
     """Also write the logged scalars as TensorBoard events (run folder's tb/)."""
@@ -72,9 +77,42 @@ def normalized_properties(pset, properties):
     return torch.as_tensor(pset.normalize(properties.numpy()), dtype=torch.float32)
 
 
+CARTPOLE_OBS_SCALE = (1.0, 1.0, 0.5, 1.0)
+"""Input scale of CartPoleEnv's observation [m, m/s, rad, rad/s]: the balancing regime's
+rough size (track limit 3 m, pole limit pi/2 rad); the policy divides by it."""
+
+
+def cartpole_task_policy_config(**overrides):
+    """TaskPolicyConfig for CartPole: the paper's "default training settings" read as Isaac
+    Lab's CartPole PPO defaults (rsl_rl runner: 16 rollout steps, lr 1e-3 with the adaptive-KL
+    schedule at KL 0.01 between 1e-5 and 1e-2, 5 epochs of 4 minibatches, entropy 0.005,
+    gamma 0.99, lambda 0.95, clip 0.2, initial std 1.0), scaled to one CPU worker: 128
+    environments (2048 samples per update instead of Isaac Lab's 4096 x 16) and 1.5 M env steps.
+    The network stays the 256-128-64 Tanh TaskPolicyNet of the other tasks. `overrides` replace
+    top-level fields (e.g. total_env_steps)."""
+    config = TaskPolicyConfig(
+        vec=VecEnvConfig(env=EnvConfig(task="cartpole"), num_envs=128, num_workers=1),
+        ppo=PPOConfig(learning_rate=1e-3, num_epochs=5, minibatch_size=512, entropy_coef=0.005,
+                      min_learning_rate=1e-5, max_learning_rate=1e-2),
+        rollout_steps=16,
+        total_env_steps=1_500_000,
+        eval_every=50,
+        eval_episodes=100,
+        init_std=1.0,
+    )
+    return replace(config, **overrides)
+
+
 def make_policy(task, init_std=1.0):
-    L = layout.LAYOUTS[task]
     pset = property_set(task)
+    if task == "cartpole":
+        from drake_pns.envs.cartpole import CartPoleEnv  # its dims; the learner imports Drake anyway
+
+        return TaskPolicyNet(
+            obs_dim=CartPoleEnv.obs_dim, num_props=pset.dim, action_dim=CartPoleEnv.action_dim, goal_dim=0,
+            obs_std=torch.tensor(CARTPOLE_OBS_SCALE), init_std=init_std,
+        )
+    L = layout.LAYOUTS[task]
     return TaskPolicyNet(
         obs_dim=5, num_props=pset.dim, obs_mean=torch.zeros(5), obs_std=torch.tensor(OBS_SCALE),
         goal_mean=torch.tensor(L.target_center), goal_std=torch.tensor([0.05, 0.05]), init_std=init_std,
@@ -108,7 +146,7 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
     N, T = vec_cfg.num_envs, config.rollout_steps
     with VecEnv(vec_cfg) as env, StageLog(run_dir, config.tensorboard) as logger:
         obs, extras = env.reset()
-        hist = ObservationHistory(N, 5)
+        hist = ObservationHistory(N, env.num_obs)
         stack = hist.reset(obs)
         props, goal = normalized_properties(pset, extras["properties"]), extras["goal"].float()
         window = []
@@ -223,7 +261,7 @@ def evaluate_task_policy(policy, task, *, episodes=100, seed=12345, num_envs=50,
     successes = 0
     with VecEnv(cfg) as env, torch.inference_mode():
         obs, extras = env.reset()
-        hist = ObservationHistory(cfg.num_envs, 5)
+        hist = ObservationHistory(cfg.num_envs, env.num_obs)
         stack = hist.reset(obs)
         while int(counted.clamp(max=per_env).sum()) < per_env * cfg.num_envs:
             props = normalized_properties(pset, extras["properties"])
