@@ -49,12 +49,34 @@ def cmd_bench(args):
 
 
 def cmd_demo(args):
-    from drake_pns.demo import run_scripted_demo
+    from drake_pns.demo import DemoError, parse_properties, run_deployed_demo, run_scripted_demo
 
-    summary = run_scripted_demo(task=args.task, seed=args.seed, headless=args.headless,
-                                html=args.html, diagram=args.diagram)
-    if args.html:
-        print(f"wrote {args.html} (open it in a browser; works offline)")
+    try:
+        overrides = parse_properties(args.properties)
+        if args.scripted:
+            if args.plot or args.checkpoints:
+                print("pns: error: --plot and --checkpoints need the learned-policy demo (without --scripted)",
+                      file=sys.stderr)
+                return 2
+            props = None
+            if overrides:
+                from drake_pns.demo import demo_properties
+
+                props = demo_properties(args.task, args.seed, overrides)[0]
+            summary = run_scripted_demo(task=args.task, seed=args.seed, properties=props, headless=args.headless,
+                                        html=args.html, diagram=args.diagram, port=args.port)
+        else:
+            summary = run_deployed_demo(args.task, checkpoints=args.checkpoints, seed=args.seed,
+                                        properties=overrides, headless=args.headless, html=args.html,
+                                        diagram=args.diagram, plot=args.plot, port=args.port,
+                                        max_time_s=args.max_time)
+    except DemoError as err:
+        print(f"pns: error: {err}", file=sys.stderr)
+        return 2
+    for path, what in ((args.html, "meshcat replay (opens offline in a browser)"), (args.diagram, "diagram SVG"),
+                       (args.plot, "estimate plot")):
+        if path:
+            print(f"wrote {path}: {what}")
     if args.json:
         _print_json(summary)
     if not args.headless and sys.stdin.isatty():
@@ -62,6 +84,63 @@ def cmd_demo(args):
             input("meshcat keeps serving the replay; press Enter to exit ")
         except (EOFError, KeyboardInterrupt):
             pass
+    return 0
+
+
+def cmd_sim2sim(args):
+    from tqdm import tqdm
+
+    from drake_pns.demo import DemoError, load_demo_bundle
+    from drake_pns.deploy.evaluate import evaluate_deployed
+    from drake_pns.evaluation import evaluate_one_shot
+
+    if args.episodes < 1:
+        print("pns: error: --episodes must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        bundle = load_demo_bundle(args.task, args.checkpoints, scripted_hint=False)
+    except DemoError as err:
+        print(f"pns: error: {err}", file=sys.stderr)
+        return 2
+    summaries, records = {}, {}
+    for sim, evaluate, extra in (("training", evaluate_one_shot, {}),
+                                 ("iiwa", evaluate_deployed, {"max_time_s": args.max_time})):
+        bar = tqdm(total=args.episodes, desc=f"sim2sim ({sim})", unit="episode", file=sys.stderr)
+
+        def progress(done, total, bar=bar):
+            bar.n = done
+            bar.refresh()
+
+        summaries[sim], records[sim] = evaluate(bundle, episodes=args.episodes, seed=args.seed,
+                                                workers=args.workers, progress=progress, **extra)
+        bar.close()
+    pairs = list(zip(records["training"], records["iiwa"]))
+    result = {
+        "task": args.task,
+        "seed": args.seed,
+        "episodes": args.episodes,
+        "checkpoints": bundle.folder,
+        "max_time_s": args.max_time,
+        "success_rate_training": summaries["training"]["success_rate"],
+        "success_rate_iiwa": summaries["iiwa"]["success_rate"],
+        "gap": summaries["training"]["success_rate"] - summaries["iiwa"]["success_rate"],
+        # the same objects in both simulators, episode by episode (McNemar-style counts)
+        "paired": {"both": sum(a.success and b.success for a, b in pairs),
+                   "training_only": sum(a.success and not b.success for a, b in pairs),
+                   "iiwa_only": sum(b.success and not a.success for a, b in pairs),
+                   "neither": sum(not (a.success or b.success) for a, b in pairs)},
+        "training": summaries["training"],
+        "iiwa": summaries["iiwa"],
+    }
+    if args.json:
+        _print_json(result)
+    else:
+        for sim in ("training", "iiwa"):
+            s = summaries[sim]
+            lo, hi = s["success_rate_ci95"]
+            print(f"{sim:>8}: success {s['success_rate']:.3f} (95 % CI {lo:.3f}-{hi:.3f}), exploration "
+                  f"{s['exploration_time_s_mean']:.2f} s mean, failures {s['failure_rate']:.2f}")
+        print(f"gap (training - iiwa): {result['gap']:+.3f} over {args.episodes} paired episodes {result['paired']}")
     return 0
 
 
@@ -119,11 +198,11 @@ def cmd_evaluate(args):
 
     from tqdm import tqdm
 
-    from drake_pns.deployment import load_bundle
+    from drake_pns.deployment import load_bundle, shipped_checkpoints
     from drake_pns.evaluation import evaluate_one_shot, records_to_jsonable
     from drake_pns.io import write_json_atomic
 
-    folder = Path(args.checkpoints or Path(__file__).resolve().parent.parent / "models" / "checkpoints" / args.task)
+    folder = Path(args.checkpoints) if args.checkpoints else shipped_checkpoints(args.task)
     bundle = load_bundle(folder, args.task)
     if args.episodes < 1:
         print("pns: error: --episodes must be >= 1", file=sys.stderr)
@@ -171,10 +250,13 @@ def cmd_sensitivity(args):
     from drake_pns.training.sensitivity_stage import DEFAULT_LEVELS, run_sensitivity
     from drake_pns.training.task_policy import load_task_policy
 
-    if args.task == "cartpole":
-        print("pns: error: the CartPole sensitivity stage is not implemented yet", file=sys.stderr)
-        return 2
+    # Trains nothing: the task policy comes from --checkpoint (CartPole's is trained by
+    # analysis/cartpole_sensitivity.py, which also runs this sweep).
     checkpoint = args.checkpoint or f"runs/{args.task}/task_policy/best.pt"
+    if args.task == "cartpole" and not Path(checkpoint).is_file():
+        print(f"pns: error: no CartPole task policy at {checkpoint}; train one with "
+              "python analysis/cartpole_sensitivity.py or pass --checkpoint", file=sys.stderr)
+        return 2
     policy = load_task_policy(checkpoint, args.task)
     out = Path(args.out or f"runs/{args.task}/sensitivity")
     out.mkdir(parents=True, exist_ok=True)
@@ -254,14 +336,33 @@ def build_parser():
     c.add_argument("--out", help="output folder (default runs/<task>/sensitivity)")
     c.set_defaults(func=cmd_sensitivity)
 
-    d = sub.add_parser("demo", help="scene in meshcat with a scripted poke and strike")
+    d = sub.add_parser("demo", help="one poke-and-strike episode of the learned policies on the iiwa, in meshcat")
     d.add_argument("--task", default="striking", choices=["striking", "edge_pushing"])
-    d.add_argument("--seed", type=int, default=0, help="seed of the property sample")
+    d.add_argument("--checkpoints", help="checkpoint folder (default models/checkpoints/<task>)")
+    d.add_argument("--seed", type=int, default=0,
+                   help="seed of the property draw (episode 0 of `pns evaluate --sim iiwa --seed S`)")
+    d.add_argument("--properties", help="override drawn values: name=value,... (physical units, checked)")
     d.add_argument("--headless", action="store_true", help="no meshcat server (for CI)")
+    d.add_argument("--port", type=int, help="meshcat port (default: the first free one from 7000)")
     d.add_argument("--html", help="write a standalone meshcat replay to this file")
     d.add_argument("--diagram", help="write the diagram as SVG to this file")
-    d.add_argument("--json", action="store_true")
+    d.add_argument("--plot", help="write estimates +- std vs time, true values and the switch as PNG")
+    d.add_argument("--max-time", type=float, help="cap on the simulated time [s] (quick checks)")
+    d.add_argument("--scripted", action="store_true",
+                   help="the older scene-only demo: planar pusher, scripted poke and strike, no learned policies")
+    d.add_argument("--json", action="store_true", help="print the summary as one JSON object as the last line")
     d.set_defaults(func=cmd_demo)
+
+    c = sub.add_parser("sim2sim", help="the same one-shot episodes in the training simulator and on the iiwa")
+    c.add_argument("--task", default="striking", choices=["striking", "edge_pushing"])
+    c.add_argument("--checkpoints", help="checkpoint folder (default models/checkpoints/<task>)")
+    c.add_argument("--episodes", type=int, default=50)
+    c.add_argument("--seed", type=int, default=20261213)
+    c.add_argument("--workers", type=int, default=0, help="0 = one per core")
+    c.add_argument("--max-time", type=float,
+                   help="cap on each iiwa episode's simulated time [s] (quick checks; biases the gap)")
+    c.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    c.set_defaults(func=cmd_sim2sim)
     return p
 
 

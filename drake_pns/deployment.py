@@ -71,6 +71,13 @@ class PolicyBundle:
         return property_set(self.task).names
 
 
+def shipped_checkpoints(task):
+    """The folder `pns demo` and `pns evaluate` read by default: models/checkpoints/<task>."""
+    from drake_pns.scene.models import MODELS_DIR
+
+    return Path(MODELS_DIR) / "checkpoints" / task
+
+
 def weights_id(module):
     """Short hash of a module's weights (names, shapes, values): identifies an estimator for
     its uncertainty thresholds, whatever file it was saved in (optimizer state excluded)."""

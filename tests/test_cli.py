@@ -15,7 +15,7 @@ def pns(*args):
 
 def test_demo_headless_json_and_html(tmp_path):
     html = tmp_path / "replay.html"
-    out = pns("demo", "--headless", "--json", "--seed", "3", "--html", str(html))
+    out = pns("demo", "--scripted", "--headless", "--json", "--seed", "3", "--html", str(html))
     assert out.returncode == 0, out.stderr
     summary = json.loads(out.stdout.strip().splitlines()[-1])
     assert set(summary["true_properties"]) == {"static_friction", "dynamic_friction", "restitution", "mass", "com_x", "com_y"}

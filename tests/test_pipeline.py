@@ -98,6 +98,25 @@ def test_task_stage_interrupted_then_resumed(tmp_path):
     assert [e["update"] for e in lines] == [1, 2]  # 64 steps per update of 8 envs x 8 steps
 
 
+def test_exploration_stage_resumes_policy_and_estimator(tmp_path):
+    import torch
+
+    from drake_pns.training.pipeline import run_pipeline
+
+    cfg = tiny_config(64)
+    run_pipeline(cfg, tmp_path, stages=["task_policy", "sensitivity", "exploration"], workers=1, log=lambda m: None)
+    est_before = torch.load(tmp_path / "exploration" / "estimator.pt", weights_only=True)
+    longer = replace(cfg, exploration=replace(cfg.exploration, total_env_steps=192))
+    rep = run_pipeline(longer, tmp_path, stages=["exploration"], workers=1, resume=True, log=lambda m: None)
+    assert rep["exploration"]["env_steps"] == 192
+    lines = [json.loads(x) for x in (tmp_path / "exploration" / "log.jsonl").read_text().splitlines()]
+    assert [e["update"] for e in lines] == [1, 2, 3]  # continued, nothing redone
+    est_after = torch.load(tmp_path / "exploration" / "estimator.pt", weights_only=True)
+    assert est_after["config"]["state"]["update"] == 3 and est_before["config"]["state"]["update"] == 2
+    key = next(iter(est_after["state_dict"]["estimator"]))
+    assert not torch.equal(est_after["state_dict"]["estimator"][key], est_before["state_dict"]["estimator"][key])
+
+
 def test_threshold_stage_without_any_success_says_why(tmp_path):
     from drake_pns.training.pipeline import run_pipeline
 

@@ -17,6 +17,8 @@ The run folder also holds the resolved config (config.yaml) and ``training_repor
 per stage its wall-clock [s], env steps, status and outputs, written atomically after every
 stage. ``resume=True`` skips stages reported done and resumes an interrupted stage from its
 last checkpoint (stages 1 and 3 checkpoint as they go; stages 2 and 4 are short and rerun).
+A stage named explicitly (``stages=[...]``, ``pns train --stage``) is run even if done: with
+``resume`` a trained stage continues from its checkpoint (e.g. to a larger budget).
 """
 
 import shutil
@@ -119,13 +121,14 @@ def run_pipeline(config: PipelineConfig, run_dir, *, stages=None, resume=False, 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     dump_config(cfg, run_dir / "config.yaml")
+    explicit = stages is not None
     stages = list(stages or STAGES)
     for s in stages:
         if s not in STAGES:
             raise ConfigError(f"unknown stage {s!r}; stages: {', '.join(STAGES)}")
     report = _Report(run_dir / "training_report.json").load()
     for stage in stages:
-        if resume and report.done(stage):
+        if resume and report.done(stage) and not explicit:
             log(f"stage {stage}: done already (training_report.json), skipped")
             continue
         log(f"stage {stage}: started")
