@@ -255,7 +255,7 @@ def assemble_deploy(cfg, run_dir):
     }
     for key, src in sources.items():
         if src.suffix == ".pt":
-            _copy_weights_only(src, deploy / FILES[key])
+            copy_weights_only(src, deploy / FILES[key])
         else:
             shutil.copyfile(src, deploy / FILES[key])
     shutil.copyfile(run_dir / "sensitivity" / "sensitivity.png", deploy / "sensitivity.png")
@@ -264,7 +264,7 @@ def assemble_deploy(cfg, run_dir):
     return deploy
 
 
-def _copy_weights_only(src, dst):
+def copy_weights_only(src, dst):
     """Re-save a checkpoint without its optimizer state (the shipped files stay small)."""
     import torch
 

@@ -60,7 +60,7 @@ def collect_sensitivity(policy, task, *, levels=DEFAULT_LEVELS, episodes_per_lev
         props = extras["properties"].numpy().astype(float)
         for i in range(num_envs):
             assign(i, props[i])
-        hist = ObservationHistory(num_envs, 5)
+        hist = ObservationHistory(num_envs, env.num_obs)
         stack = hist.reset(obs)
         done_count = 0
         while done_count < total:

@@ -87,7 +87,8 @@ def cartpole_task_policy_config(**overrides):
     Lab's CartPole PPO defaults (rsl_rl runner: 16 rollout steps, lr 1e-3 with the adaptive-KL
     schedule at KL 0.01 between 1e-5 and 1e-2, 5 epochs of 4 minibatches, entropy 0.005,
     gamma 0.99, lambda 0.95, clip 0.2, initial std 1.0), scaled to one CPU worker: 128
-    environments (2048 samples per update instead of Isaac Lab's 4096 x 16) and 1.5 M env steps.
+    environments (2048 samples per update instead of Isaac Lab's 4096 x 16) and 1 M env steps
+    (held-out success ~0.9 from 0.5 M steps on; ~12 min with one worker on the 2-core CPU).
     The network stays the 256-128-64 Tanh TaskPolicyNet of the other tasks. `overrides` replace
     top-level fields (e.g. total_env_steps)."""
     config = TaskPolicyConfig(
@@ -95,7 +96,7 @@ def cartpole_task_policy_config(**overrides):
         ppo=PPOConfig(learning_rate=1e-3, num_epochs=5, minibatch_size=512, entropy_coef=0.005,
                       min_learning_rate=1e-5, max_learning_rate=1e-2),
         rollout_steps=16,
-        total_env_steps=1_500_000,
+        total_env_steps=1_000_000,
         eval_every=50,
         eval_episodes=100,
         init_std=1.0,

@@ -1,0 +1,42 @@
+vec:
+  env:
+    task: cartpole
+    randomize_initial_state: false
+    object_xy_noise: 0.03
+    object_yaw_range: 3.141592653589793
+    pusher_xy_noise: 0.05
+    goal_conditioned: false
+    observation_noise: true
+    horizon_steps: 0
+    closeness_bonus: 0.0
+    mode: task
+    exploration_max_displacement: 0.06
+  num_envs: 128
+  num_workers: 1
+  seed: 0
+  envs_per_plant: 4
+ppo:
+  learning_rate: 0.001
+  num_epochs: 5
+  minibatch_size: 512
+  gamma: 0.99
+  lam: 0.95
+  clip: 0.2
+  entropy_coef: 0.005
+  value_coef: 1.0
+  max_grad_norm: 1.0
+  desired_kl: 0.01
+  min_learning_rate: 1.0e-05
+  max_learning_rate: 0.01
+  schedule: adaptive
+  final_fraction: 0.1
+rollout_steps: 16
+total_env_steps: 1000000
+checkpoint_every: 10
+success_window: 10
+eval_every: 50
+eval_episodes: 100
+eval_seed: 999331
+init_std: 1.0
+tensorboard: true
+reward_scale: 0.1

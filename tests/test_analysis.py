@@ -1,0 +1,203 @@
+"""The analysis scripts draw their figures from small synthetic artefacts in the pipeline's
+formats (no training): each main(argv) returns 0 and writes a non-empty PNG."""
+
+import importlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drake_pns.properties import STRIKING
+from drake_pns.sensitivity import SensitivityData, save_sensitivity, sensitivity_thresholds
+from drake_pns.uncertainty import UncertaintyThresholds, save_thresholds
+
+ANALYSIS = Path(__file__).resolve().parent.parent / "analysis"
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture
+def script(monkeypatch):
+    monkeypatch.syspath_prepend(str(ANALYSIS))
+    return importlib.import_module
+
+
+def is_png(path):
+    return path.is_file() and path.stat().st_size > 1000 and path.read_bytes()[:8] == PNG
+
+
+def write_jsonl(path, entries):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("".join(json.dumps(e) + "\n" for e in entries))
+
+
+def record(rng, success, trace_steps=0):
+    """An EpisodeRecord dict (the fields the scripts read, plus the rest at plausible values)."""
+    truth = STRIKING.nominal()
+    est_n = STRIKING.normalize(truth) + rng.normal(0, 0.1, STRIKING.dim)
+    std_n = rng.uniform(0.05, 0.3, STRIKING.dim)
+    trace = None
+    if trace_steps:
+        t = np.arange(trace_steps) / 24.0
+        shrink = np.exp(-t)[:, None]
+        trace = {
+            "t": t.tolist(),
+            "estimate": (
+                STRIKING.normalize(truth) + 0.5 * shrink * rng.normal(size=(trace_steps, STRIKING.dim))
+            ).tolist(),
+            "std": np.repeat(0.4 * shrink + 0.05, STRIKING.dim, axis=1).tolist(),
+        }
+    return {
+        "success": success,
+        "failure": not success,
+        "diverged": False,
+        "switched": True,
+        "switch_time_s": trace_steps / 24.0,
+        "true_properties": truth.tolist(),
+        "estimated_properties": STRIKING.denormalize(est_n).tolist(),
+        "uncertainties": std_n.tolist(),
+        "estimate_normalised": est_n.tolist(),
+        "uncertainty_normalised": std_n.tolist(),
+        "final_object_xy": [0.5, 0.0],
+        "steps": 100,
+        "trace": trace,
+    }
+
+
+def test_training_curves_from_task_and_exploration_logs(tmp_path, script):
+    run = tmp_path / "run"
+    write_jsonl(
+        run / "task_policy" / "log.jsonl",
+        [
+            {
+                "update": u,
+                "env_steps": 4096 * u,
+                "wall_s": 2.0 * u,
+                "success_rate_window": 0.1 * u,
+                "mean_reward": 0.0,
+                "action_std": 1.0,
+                "learning_rate": 3e-4,
+            }
+            for u in range(1, 6)
+        ],
+    )
+    write_jsonl(
+        run / "task_policy" / "eval.jsonl",
+        [
+            {"update": u, "env_steps": 4096 * u, "episodes": 100, "success_rate": 0.12 * u, "seed": 1}
+            for u in (2, 4)
+        ],
+    )
+    write_jsonl(
+        run / "exploration" / "log.jsonl",
+        [
+            {
+                "update": u,
+                "env_steps": 8192 * u,
+                "wall_s": 3.0 * u,
+                "failure_rate": 0.1,
+                "accurate_at_end_rate": 0.2 * u,
+                "mean_reward": 0.0,
+                "estimator_nll": -u,
+                "rmse_normalised": {n: 0.5 / u for n in STRIKING.names},
+            }
+            for u in range(1, 4)
+        ],
+    )
+    mod = script("plot_training_curves")
+    out = tmp_path / "curves.png"
+    assert mod.main([str(run), "--out", str(out), "--smooth", "2"]) == 0
+    assert is_png(out)
+    # a stage folder alone (here: only a task-policy log) also draws
+    out2 = tmp_path / "task_only.png"
+    assert mod.main([str(run / "task_policy"), str(run), "--out", str(out2)]) == 0 and is_png(out2)
+    assert mod.main([str(tmp_path / "empty"), "--out", str(tmp_path / "none.png")]) == 2
+
+
+def test_smoothing_is_a_trailing_mean(script):
+    mod = script("plot_training_curves")
+    np.testing.assert_allclose(mod.smooth([1.0, 3.0, 5.0, 7.0], 2), [1.0, 2.0, 4.0, 6.0])
+
+
+def test_uncertainty_at_switch_with_the_threshold_line(tmp_path, script):
+    rng = np.random.default_rng(0)
+    folder = tmp_path / "uncertainty_thresholds"
+    folder.mkdir()
+    records = [record(rng, success=bool(i % 3)) for i in range(30)]
+    data = folder / "uncertainty_data.json"
+    data.write_text(
+        json.dumps({"property_names": list(STRIKING.names), "switch_steps": [10] * 30, "records": records})
+    )
+    save_thresholds(
+        folder / "uncertainty_thresholds.json",
+        UncertaintyThresholds(STRIKING.names, np.full(STRIKING.dim, 0.2), 90.0, "abc", 20, 30),
+    )
+    mod = script("plot_uncertainty_at_switch")
+    out = tmp_path / "switch.png"
+    assert mod.main([str(data), "--out", str(out)]) == 0 and is_png(out)
+    # a pns evaluate --records file, without thresholds
+    rec = tmp_path / "records.json"
+    rec.write_text(json.dumps({"summary": {"task": "striking"}, "episodes": records}))
+    out2 = tmp_path / "switch2.png"
+    assert mod.main([str(rec), "--out", str(out2)]) == 0 and is_png(out2)
+
+
+def test_estimation_over_time_from_traced_records(tmp_path, script):
+    rng = np.random.default_rng(1)
+    rec = tmp_path / "records.json"
+    episodes = [record(rng, True, trace_steps=n) for n in (24, 36, 48)] + [record(rng, False)]
+    rec.write_text(json.dumps({"summary": {"task": "striking"}, "episodes": episodes}))
+    mod = script("plot_estimation_over_time")
+    out = tmp_path / "over_time.png"
+    assert mod.main([str(rec), "--out", str(out)]) == 0 and is_png(out)
+    t, err, std = mod.traces_by_time("striking", episodes)
+    assert err.shape == (48, 3, STRIKING.dim) and np.isnan(err[30, 0]).all() and np.isfinite(err[30, 2]).all()
+    untraced = tmp_path / "untraced.json"
+    untraced.write_text(json.dumps({"summary": {"task": "striking"}, "episodes": [record(rng, True)]}))
+    assert mod.main([str(untraced), "--out", str(tmp_path / "none.png")]) == 2
+
+
+def test_estimation_over_time_generates_traces_from_checkpoints(tmp_path, script, deploy_folders):
+    mod = script("plot_estimation_over_time")
+    out, saved = tmp_path / "gen.png", tmp_path / "gen.json"
+    argv = [
+        "--checkpoints",
+        str(deploy_folders["striking"]),
+        "--task",
+        "striking",
+        "--episodes",
+        "1",
+        "--workers",
+        "1",
+        "--save-records",
+        str(saved),
+        "--out",
+        str(out),
+    ]
+    assert mod.main(argv) == 0 and is_png(out)
+    ep = json.loads(saved.read_text())["episodes"][0]
+    assert len(ep["trace"]["t"]) == 13  # 0.5 s cap at 24 Hz: steps 0..12 explore
+
+
+def _sensitivity_folder(folder, names, seed):
+    rng = np.random.default_rng(seed)
+    levels = np.linspace(0.0, 1.0, 6)
+    data = [
+        SensitivityData(
+            n, levels, rng.binomial(40, np.exp(-((levels / (0.3 + 0.3 * j)) ** 2))), np.full(6, 40)
+        )
+        for j, n in enumerate(names)
+    ]
+    folder.mkdir(parents=True)
+    save_sensitivity(folder / "sensitivity.json", sensitivity_thresholds(data, meta={"task": folder.name}))
+    return folder
+
+
+def test_sensitivity_from_a_folder_and_several_tasks(tmp_path, script):
+    a = _sensitivity_folder(tmp_path / "cartpole", ("cart_mass", "pole_mass"), 0)
+    b = _sensitivity_folder(tmp_path / "striking", ("mass", "com_y", "restitution"), 1)
+    mod = script("plot_sensitivity")
+    one, both = tmp_path / "one.png", tmp_path / "both.png"
+    assert mod.main([str(a), "--out", str(one)]) == 0 and is_png(one)
+    assert mod.main([str(a), str(b / "sensitivity.json"), "--out", str(both)]) == 0 and is_png(both)
+    assert mod.main([str(tmp_path / "nowhere"), "--out", str(tmp_path / "x.png")]) == 2
