@@ -152,7 +152,7 @@ def cmd_train(args):
     from drake_pns.config import ConfigError, load_config
     from drake_pns.training.pipeline import STAGES, PipelineConfig, run_pipeline
 
-    config = load_config(PipelineConfig, args.config) if args.config else PipelineConfig()
+    config = load_config(PipelineConfig, args.config) if args.config else PipelineConfig.for_task(args.task)
     config = dataclasses.replace(config, task=args.task, seed=args.seed if args.seed is not None else config.seed)
     if args.stage is not None and args.stage not in STAGES:
         raise ConfigError(f"unknown stage {args.stage!r}; stages: {', '.join(STAGES)}")

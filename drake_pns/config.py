@@ -40,6 +40,12 @@ class EnvConfig:
     end that is not a failure, add closeness_bonus * max(0, 0.5 m - distance to the target)
     (the bonus the learning notes found to speed up learning and prevent late collapse).
     Success is still the paper's criterion."""
+    progress_bonus: float = 0.0
+    """Shaping for task-policy training: at an episode end that is not a failure, add
+    progress_bonus * max(0, d_start - d_end), the distance to the target gained over the
+    episode [m]. Unlike closeness_bonus it pays nothing for leaving the object where it
+    started (measured on Edge Pushing: with closeness_bonus the policy learned to stand still,
+    whose bonus was 20 x (0.5 - 0.37) = 2.6)."""
     mode: str = "task"
     """'task': the task's rewards and endings (drake_pns.envs.task_rules.evaluate_step);
     'exploration': exploration episodes (task_rules.evaluate_exploration_step): no task reward,
@@ -62,6 +68,8 @@ class EnvConfig:
         for name in ("object_xy_noise", "object_yaw_range", "pusher_xy_noise"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"EnvConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.progress_bonus < 0:
+            raise ConfigError(f"EnvConfig.progress_bonus must be >= 0, got {self.progress_bonus}")
         if self.closeness_bonus < 0:
             raise ConfigError(f"EnvConfig.closeness_bonus must be >= 0, got {self.closeness_bonus}")
         if self.horizon_steps < 0:

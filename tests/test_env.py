@@ -98,3 +98,12 @@ def test_divergence_ends_the_episode_as_a_failure(env, monkeypatch, caplog):
     r = env.step(np.zeros(2))
     assert r.terminated and r.failure and r.diverged
     assert "diverged" in caplog.text
+
+
+def test_progress_bonus_pays_only_for_distance_gained():
+    from drake_pns.envs.task_rules import progress_bonus
+
+    target, start = (0.72, 0.0), (0.35, 0.0)
+    assert progress_bonus(40.0, target, start, start) == 0.0  # standing still earns nothing
+    assert abs(progress_bonus(40.0, target, start, (0.62, 0.0)) - 40.0 * 0.27) < 1e-12
+    assert progress_bonus(40.0, target, start, (0.2, 0.0)) == 0.0  # moved away: no penalty either

@@ -128,8 +128,11 @@ class ManipulationEnv(Env):
         if truncated and task_rules.in_target(self.task, self.target, pose[:2]):
             success = True  # in the target at the horizon counts, moving or not (paper)
         reward = outcome.reward
-        if self.config.closeness_bonus and (outcome.terminated or truncated) and not outcome.failure:
-            reward += task_rules.closeness_bonus(self.config.closeness_bonus, self.target, pose[:2])
+        if (outcome.terminated or truncated) and not outcome.failure:
+            if self.config.closeness_bonus:
+                reward += task_rules.closeness_bonus(self.config.closeness_bonus, self.target, pose[:2])
+            if self.config.progress_bonus:
+                reward += task_rules.progress_bonus(self.config.progress_bonus, self.target, self._start_xy, pose[:2])
         obs = self.noise(self._rng, true_observation(pose, pusher))
         return StepResult(obs, reward, outcome.terminated, truncated, success, outcome.failure)
 

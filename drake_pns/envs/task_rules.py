@@ -83,3 +83,10 @@ def closeness_bonus(weight, target, object_xy):
     """Shaping bonus at a non-failure episode end: weight * max(0, 0.5 m - distance)."""
     d = math.hypot(float(object_xy[0]) - float(target[0]), float(object_xy[1]) - float(target[1]))
     return weight * max(0.0, CLOSENESS_RADIUS - d)
+
+
+def progress_bonus(weight, target, start_xy, object_xy):
+    """Shaping bonus at a non-failure episode end: weight * max(0, d_start - d_end) [m]."""
+    d0 = math.hypot(float(start_xy[0]) - float(target[0]), float(start_xy[1]) - float(target[1]))
+    d1 = math.hypot(float(object_xy[0]) - float(target[0]), float(object_xy[1]) - float(target[1]))
+    return weight * max(0.0, d0 - d1)

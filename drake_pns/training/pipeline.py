@@ -81,6 +81,18 @@ class PipelineConfig:
         if self.time_cap_s <= 0:
             raise ConfigError(f"PipelineConfig.time_cap_s must be > 0, got {self.time_cap_s}")
 
+    @classmethod
+    def for_task(cls, task):
+        """The default configuration of a task. Edge Pushing shapes with the progress bonus
+        (40 x metres gained towards the target) instead of the closeness bonus: with the
+        closeness bonus its task policy learned to stand still (0 % success at 0.8 M steps)."""
+        cfg = cls(task=task)
+        if task == "edge_pushing":
+            tp = cfg.task_policy
+            env = replace(tp.vec.env, closeness_bonus=0.0, progress_bonus=40.0)
+            cfg = replace(cfg, task_policy=replace(tp, vec=replace(tp.vec, env=env)))
+        return cfg
+
     def resolved(self):
         """A copy with the task and the derived seeds written into every stage's config."""
         tp = self.task_policy
