@@ -82,9 +82,11 @@ def lstm_over_episodes(lstm, x, dones, hc):
 
     dones[t] (T, N) bool: the step at t ended the episode, so the state is zeroed before x[t + 1]
     (the convention of ``reset_where``); hc: the state before x[0], each (layers, N, H). The
-    chunk is cut into episode segments, padded to length T and run as a batch of segments
+    chunk is cut into episode segments, padded to the longest and run as a batch of segments
     (rsl_rl's split_and_pad_trajectories): each column's first segment starts from hc, the
-    others from zeros. Returns out (T, N, H), equal to stepping one step at a time."""
+    others from zeros. When the padded batch would be more than twice the chunk (many short
+    episodes) it steps through time instead. Returns out (T, N, H), equal to stepping one step
+    at a time."""
     T, N = dones.shape
     starts = torch.zeros(N, T, dtype=torch.bool, device=x.device)
     starts[:, 0] = True
@@ -94,7 +96,15 @@ def lstm_over_episodes(lstm, x, dones, hc):
     first = torch.nonzero(flat_starts).squeeze(1)  # flat index where each segment starts
     pos = torch.arange(N * T, device=x.device) - first[seg]
     num_seg = int(first.numel())
-    padded = x.new_zeros(T, num_seg, x.shape[-1])
+    length = int(pos.max()) + 1
+    if num_seg * length > 2 * N * T:  # many short episodes: padding would cost more than a loop
+        outs = []
+        for t in range(T):
+            out, hc = lstm(x[t : t + 1], hc)
+            outs.append(out)
+            hc = tuple(reset_where(s, dones[t], 1) for s in hc)
+        return torch.cat(outs, 0)
+    padded = x.new_zeros(length, num_seg, x.shape[-1])
     padded[pos, seg] = x.transpose(0, 1).reshape(N * T, -1)
     col_first = seg.reshape(N, T)[:, 0]  # the segment each column starts with
     init = []

@@ -47,12 +47,12 @@ class ExplorationConfig:
     vec: VecEnvConfig = VecEnvConfig(
         env=EnvConfig(task="striking", mode="exploration", horizon_steps=EXPLORATION_STEPS), num_envs=128
     )
-    ppo: PPOConfig = PPOConfig(minibatch_size=64, num_epochs=5)
+    ppo: PPOConfig = PPOConfig(minibatch_size=64, num_epochs=4)
     """minibatch_size counts environment columns of `rollout_steps` steps (64 x 64 = the
     paper's batch of 4096 samples)."""
     rollout_steps: int = 64
     """Steps per environment between updates (paper: 64 for the exploration policy)."""
-    total_env_steps: int = 1_000_000
+    total_env_steps: int = 600_000
     r_estimation: float = 1.0
     """Reward per step while every property's error is under its threshold (value: ours)."""
     r_failure: float = -5.0
@@ -67,7 +67,8 @@ class ExplorationConfig:
     estimator_epochs: int = 1
     estimator_minibatch_envs: int = 64
     checkpoint_every: int = 5
-    init_std: float = 1.0
+    init_std: float = 0.5
+    """Initial action std: at 1.0 random pushes ended 99 % of the first episodes by a violation."""
     tensorboard: bool = True
     error_from_step: int = 24
     """Per-property RMSE is logged over episode steps >= this (1 s), when exploration had time."""
