@@ -113,7 +113,7 @@ def test_exploration_stage_resumes_policy_and_estimator(tmp_path):
     assert [e["update"] for e in lines] == [1, 2, 3]  # continued, nothing redone
     est_after = torch.load(tmp_path / "exploration" / "estimator.pt", weights_only=True)
     assert est_after["config"]["state"]["update"] == 3 and est_before["config"]["state"]["update"] == 2
-    key = next(iter(est_after["state_dict"]["estimator"]))
+    key = next(k for k in est_after["state_dict"]["estimator"] if k.endswith("weight_ih_l0"))
     assert not torch.equal(est_after["state_dict"]["estimator"][key], est_before["state_dict"]["estimator"][key])
 
 

@@ -24,19 +24,18 @@ continues from them.
 
 import time
 from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 import torch
 
-from drake_pns.config import ConfigError, EnvConfig, VecEnvConfig, dump_config
+from drake_pns.config import EnvConfig, VecEnvConfig, dump_config
 from drake_pns.envs.observation import OBS_DIM, OBS_SCALE
 from drake_pns.learning.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 from drake_pns.learning.estimator import EstimatorEnsemble, exploration_reward, motion_bonus
 from drake_pns.learning.networks import ExplorationPolicyNet
 from drake_pns.learning.ppo import PPOConfig, compute_gae, ppo_update
 from drake_pns.properties import property_set
-from drake_pns.training.logs import StageLog
+from drake_pns.training.logs import StageLog, prepare_run_dir
 
 EXPLORATION_STEPS = 60
 """Exploration episode length [control steps] (2.5 s at 24 Hz): drake_pns.deployment's time cap."""
@@ -152,11 +151,7 @@ def train_exploration(config: ExplorationConfig, run_dir, thresholds, *, resume=
     thresholds = torch.as_tensor(np.asarray(thresholds, dtype=float), dtype=torch.float32)
     if thresholds.shape != (pset.dim,):
         raise ValueError(f"need {pset.dim} error thresholds for {list(pset.names)}, got shape {tuple(thresholds.shape)}")
-    run_dir = Path(run_dir)
-    if not resume and (run_dir / "exploration_policy.pt").exists():
-        raise ConfigError(f"{run_dir} already holds a checkpoint (exploration_policy.pt); pass resume=True (pns train --resume) "
-                          "to continue it, or choose another run folder")
-    run_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = prepare_run_dir(run_dir, "exploration_policy.pt", resume)
     dump_config(config, run_dir / "config.yaml")
     torch.manual_seed(config.vec.seed)
     policy = make_exploration_policy(task, config.init_std)

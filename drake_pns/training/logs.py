@@ -5,6 +5,19 @@ import json
 import numbers
 from pathlib import Path
 
+from drake_pns.config import ConfigError
+
+
+def prepare_run_dir(run_dir, checkpoint_name, resume):
+    """The stage folder as a Path, created; refuses a fresh start over a stage's checkpoint
+    (its logs would mix two runs): resume it or choose another folder."""
+    run_dir = Path(run_dir)
+    if not resume and (run_dir / checkpoint_name).exists():
+        raise ConfigError(f"{run_dir} already holds a checkpoint ({checkpoint_name}); pass resume=True "
+                          "(pns train --resume) to continue it, or choose another run folder")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return run_dir
+
 
 def _flatten(entry, prefix=""):
     for k, v in entry.items():

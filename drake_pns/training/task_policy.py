@@ -15,18 +15,17 @@ policy reads the last 5 of CartPoleEnv's 4-dim observations and the 4 normalised
 import math
 import time
 from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
 
 import torch
 
 from drake_pns import layout
-from drake_pns.config import ConfigError, EnvConfig, VecEnvConfig, dump_config
+from drake_pns.config import EnvConfig, VecEnvConfig, dump_config
 from drake_pns.envs.observation import OBS_SCALE
 from drake_pns.learning.checkpoints import load_checkpoint, save_checkpoint
 from drake_pns.learning.networks import ObservationHistory, TaskPolicyNet
 from drake_pns.learning.ppo import PPOConfig, compute_gae, ppo_update
 from drake_pns.properties import property_set
-from drake_pns.training.logs import StageLog
+from drake_pns.training.logs import StageLog, prepare_run_dir
 
 
 @dataclass(frozen=True)
@@ -126,11 +125,7 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
 
     task = config.vec.env.task
     pset = property_set(task)
-    run_dir = Path(run_dir)
-    if not resume and (run_dir / "last.pt").exists():
-        raise ConfigError(f"{run_dir} already holds a checkpoint (last.pt); pass resume=True (pns train --resume) "
-                          "to continue it, or choose another run folder")
-    run_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = prepare_run_dir(run_dir, "last.pt", resume)
     dump_config(config, run_dir / "config.yaml")
     torch.manual_seed(config.vec.seed)
     policy = make_policy(task, config.init_std)
