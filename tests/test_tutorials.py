@@ -43,8 +43,13 @@ def test_tutorial_04_quick_trains_and_evaluates():
 
 
 def test_tutorial_05_quick_runs_one_deployed_episode():
+    import re
+
     out = run_tutorial("05_deployed_poke_and_strike.py")
-    assert "switched at t = " in out and "after 2.00 s simulated" in out
+    assert "switched at t = " in out
+    # --quick caps the episode at 2 s simulated; with the shipped checkpoints it may end earlier
+    simulated = float(re.search(r"after (\d+\.\d+) s simulated", out).group(1))
+    assert 0.0 < simulated <= 2.0 + 1e-9 and re.search(r"real time\): (success|failure)", out)
 
 
 def test_restitution_figure(tmp_path):
