@@ -375,10 +375,12 @@ def main(argv=None):
     from drake_pns.scene.models import ModelFileError
     from drake_pns.scene.restitution import CalibrationError
     from drake_pns.scene.visualization import GraphvizMissingError
+    from drake_pns.training.pipeline import PipelineError
 
     try:
         return args.func(args)
-    except (ConfigError, PropertyError, ModelFileError, CalibrationError, GraphvizMissingError, CheckpointError) as err:
+    except (ConfigError, PropertyError, ModelFileError, CalibrationError, GraphvizMissingError, CheckpointError,
+            PipelineError) as err:
         print(f"pns: error: {err}", file=sys.stderr)
         return 2
 

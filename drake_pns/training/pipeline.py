@@ -42,6 +42,10 @@ from drake_pns.uncertainty import DEFAULT_Q
 STAGES = ("task_policy", "sensitivity", "exploration", "uncertainty_thresholds")
 
 
+class PipelineError(RuntimeError):
+    """A stage that cannot produce its result from what the earlier stages left (a clear message)."""
+
+
 @dataclass(frozen=True)
 class SensitivityConfig:
     levels: tuple = DEFAULT_LEVELS
@@ -236,7 +240,7 @@ def _stage_thresholds(cfg, run_dir, *, resume, log, workers, progress):
                            task_horizon_steps=cfg.task_policy.vec.env.horizon_steps)
     success = np.array([r.success for r in records])
     if not success.any():
-        raise RuntimeError(f"uncertainty-threshold stage: none of {len(records)} one-shot episodes succeeded; "
+        raise PipelineError(f"uncertainty-threshold stage: none of {len(records)} one-shot episodes succeeded; "
                            "no threshold can be computed (train the task policy longer)")
     unc = np.array([r.uncertainty_normalised for r in records])
     th = compute_thresholds(pset.names, unc, success, bundle.estimator_id, q=tc.q)
