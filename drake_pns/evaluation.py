@@ -76,7 +76,10 @@ def one_shot_episode(env, bundle, rng, *, properties=None, switch_step=None, rec
     stack = hist.reset(_t(obs))
     hidden = bundle.exploration_policy.initial_hidden(1)
     est_state = bundle.estimator.initial_state(1)
-    switcher = switching.Switcher(bundle.uncertainty_thresholds, None if switch_step is not None else bundle.time_cap_s)
+    if switch_step is None:
+        switcher = switching.Switcher(bundle.uncertainty_thresholds, bundle.time_cap_s)
+    else:  # forced: thresholds no uncertainty is under, and the cap at the forced step
+        switcher = switching.Switcher(np.full(pset.dim, -np.inf), min(switch_step, cap_steps) * dt)
     trace = {"t": [], "estimate": [], "std": []} if record_trace else None
     est_n = std_n = np.zeros(pset.dim)
     result = None
@@ -90,11 +93,7 @@ def one_shot_episode(env, bundle, rng, *, properties=None, switch_step=None, rec
                     trace["t"].append(k * dt)
                     trace["estimate"].append(est_n.tolist())
                     trace["std"].append(std_n.tolist())
-                if switch_step is not None and k >= min(switch_step, cap_steps):
-                    switcher.mode, switcher.reason = switching.TASK, switching.BY_TIME_CAP
-                    switcher.switch_time, switcher.estimate = k * dt, est_n.copy()
-                else:
-                    switcher.update(k * dt, est_n, std_n)
+                switcher.update(k * dt, est_n, std_n)
             if switcher.mode == switching.EXPLORE:
                 action, _, _, hidden = bundle.exploration_policy.act(_t(obs), hidden, deterministic=True)
             else:
@@ -164,22 +163,29 @@ def run_episodes(bundle, *, episodes, seed, switch_steps=None, workers=0, record
     horizon = task_horizon_steps or layout.LAYOUTS[bundle.task].horizon_steps
     env_config = episode_env_config(bundle.task, bundle.time_cap_s, horizon)
     jobs = [(seed, i, None if switch_steps is None else int(switch_steps[i]), record_trace) for i in range(episodes)]
-    workers = workers or os.cpu_count() or 1
-    if workers == 1:
-        _init_worker(bundle, env_config, horizon)
-        out = []
-        for j in jobs:
-            out.append(_run_one(j))
-            if progress:
-                progress(len(out), episodes)
-        return out
-    ctx = mp.get_context("spawn")
+    return run_parallel(_run_one, jobs, initializer=_init_worker, initargs=(bundle, env_config, horizon),
+                        workers=workers, progress=progress, chunksize=4)
+
+
+def run_parallel(run_one, jobs, *, initializer, initargs, workers=0, progress=None, chunksize=1):
+    """[run_one(job) for job in jobs], in order: in this process for one worker (after
+    initializer(*initargs)), else in a pool of spawned processes that each call
+    initializer(*initargs) once. workers: 0 = one per core, never more than the jobs;
+    progress(done, total) after each job. Used by the training-simulator and iiwa evaluations."""
+    workers = min(workers or os.cpu_count() or 1, len(jobs))
+    if workers <= 1:
+        initializer(*initargs)
+        return _collect(map(run_one, jobs), len(jobs), progress)
+    with mp.get_context("spawn").Pool(workers, initializer=initializer, initargs=initargs) as pool:
+        return _collect(pool.imap(run_one, jobs, chunksize=chunksize), len(jobs), progress)
+
+
+def _collect(results, total, progress):
     out = []
-    with ctx.Pool(min(workers, episodes), initializer=_init_worker, initargs=(bundle, env_config, horizon)) as pool:
-        for rec in pool.imap(_run_one, jobs, chunksize=4):
-            out.append(rec)
-            if progress:
-                progress(len(out), episodes)
+    for rec in results:
+        out.append(rec)
+        if progress:
+            progress(len(out), total)
     return out
 
 

@@ -1,7 +1,9 @@
 """Uncertainty of the property estimator and the switch thresholds (paper, "Uncertainty-Based
 Policy Switching"): the ensemble's mixture moments and the q-th percentile of the uncertainty
-over successful trials, with their JSON file. numpy only (the ensemble's torch code calls this
-on detached arrays so training, evaluation and the deployed estimator share one formula).
+over successful trials, with their JSON file. numpy only. The torch twin of
+``ensemble_moments`` is ``drake_pns.learning.estimator.mixture_moments``: it is the one that
+training, evaluation and the deployed estimator run (this module may not import torch); both
+implement the paper's formula and the tests check each on hand-computed cases.
 
 Units: means and variances are in the NORMALISED property space ([-1, 1], PropertySet.normalize).
 "Uncertainty" is whatever per-property quantity the caller thresholds (we use the mixture's

@@ -13,14 +13,13 @@ the timing fields), and the summary is ``evaluation.summarize`` with sim "iiwa" 
 """
 
 import math
-import multiprocessing as mp
 import os
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from drake_pns.evaluation import EpisodeRecord, summarize
+from drake_pns.evaluation import EpisodeRecord, run_parallel, summarize
 from drake_pns.properties import property_set
 
 DEFAULT_MAX_TIME_S = None
@@ -109,22 +108,9 @@ def run_deployed_episodes(bundle, *, episodes, seed, workers=0, progress=None, m
     progress(done, total) after each episode."""
     max_time_s = DEFAULT_MAX_TIME_S if max_time_s is None else max_time_s
     jobs = [(seed, i) for i in range(episodes)]
-    workers = min(workers or os.cpu_count() or 1, episodes)
-    out = []
-    if workers == 1:
-        _init_worker(bundle, max_time_s)
-        for job in jobs:
-            out.append(_run_one(job))
-            if progress:
-                progress(len(out), episodes)
-        return out
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=_init_worker, initargs=(bundle, max_time_s)) as pool:
-        for rec in pool.imap(_run_one, jobs):  # one episode is seconds: no chunking
-            out.append(rec)
-            if progress:
-                progress(len(out), episodes)
-    return out
+    # one episode is seconds: no chunking
+    return run_parallel(_run_one, jobs, initializer=_init_worker, initargs=(bundle, max_time_s),
+                        workers=workers, progress=progress)
 
 
 def evaluate_deployed(bundle, *, episodes, seed, workers=0, progress=None, max_time_s=None):
