@@ -375,7 +375,7 @@ def main(argv=None):
     from drake_pns.scene.models import ModelFileError
     from drake_pns.scene.restitution import CalibrationError
     from drake_pns.scene.visualization import GraphvizMissingError
-    from drake_pns.training.pipeline import PipelineError
+    from drake_pns.training import PipelineError
 
     try:
         return args.func(args)

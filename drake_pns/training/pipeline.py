@@ -34,6 +34,7 @@ from drake_pns.deployment import DEFAULT_TIME_CAP_S, FILES, PolicyBundle, save_b
 from drake_pns.io import write_json_atomic
 from drake_pns.properties import property_set
 from drake_pns.sensitivity import DEFAULT_P
+from drake_pns.training import PipelineError
 from drake_pns.training.exploration_stage import ExplorationConfig
 from drake_pns.training.sensitivity_stage import DEFAULT_LEVELS
 from drake_pns.training.task_policy import TaskPolicyConfig
@@ -41,9 +42,6 @@ from drake_pns.uncertainty import DEFAULT_Q
 
 STAGES = ("task_policy", "sensitivity", "exploration", "uncertainty_thresholds")
 
-
-class PipelineError(RuntimeError):
-    """A stage that cannot produce its result from what the earlier stages left (a clear message)."""
 
 
 @dataclass(frozen=True)
