@@ -13,13 +13,14 @@ DRAKE_ONLY = [
     "drake_pns.scene.checks",
     "drake_pns.scene.iiwa",
     "drake_pns.scene.cartpole",
+    "drake_pns.scene.iiwa_scene",
     "drake_pns.envs.drake_env",
     "drake_pns.envs.cartpole",
     "drake_pns.envs.worker",
 ]
 PLAIN = ["drake_pns.properties", "drake_pns.layout", "drake_pns.config", "drake_pns.envs.task_rules",
          "drake_pns.envs.observation", "drake_pns.sensitivity", "drake_pns.uncertainty",
-         "drake_pns.switching", "drake_pns.io"]
+         "drake_pns.switching", "drake_pns.io", "drake_pns.training"]
 
 
 TORCH_ONLY = [
