@@ -21,6 +21,7 @@ A stage named explicitly (``stages=[...]``, ``pns train --stage``) is run even i
 ``resume`` a trained stage continues from its checkpoint (e.g. to a larger budget).
 """
 
+import json
 import shutil
 import time
 from dataclasses import dataclass, field, replace
@@ -110,8 +111,6 @@ class _Report:
     stages: dict = field(default_factory=dict)
 
     def load(self):
-        import json
-
         if self.path.is_file():
             self.stages = json.loads(self.path.read_text()).get("stages", {})
         return self
@@ -169,7 +168,7 @@ def _stage_task_policy(cfg, run_dir, *, resume, log, workers, progress):
         tp = replace(tp, vec=replace(tp.vec, num_workers=workers))
     out = run_dir / "task_policy"
     summary = train_task_policy(tp, out, resume=resume, log=log,
-                                progress=(lambda d, t, i: progress(d, t, i)) if progress else None)
+                                progress=progress)
     if not (out / "best.pt").is_file():  # evaluation disabled or never reached: keep the last
         shutil.copyfile(out / "last.pt", out / "best.pt")
     return {"env_steps": int(summary["env_steps"]), "wall_s": summary["wall_s"],
@@ -189,7 +188,7 @@ def _stage_sensitivity(cfg, run_dir, *, resume, log, workers, progress):
     steps = [0]
     result = run_sensitivity(policy, cfg.task, levels=tuple(sc.levels), episodes_per_level=sc.episodes_per_level,
                              seed=sc.seed + cfg.seed, num_envs=sc.num_envs, num_workers=workers,
-                             progress=(lambda d, t: progress(d, t)) if progress else None, p=sc.p,
+                             progress=progress, p=sc.p,
                              step_counter=steps, horizon_steps=cfg.task_policy.vec.env.horizon_steps)
     save_sensitivity(out / "sensitivity.json", result)
     plot_sensitivity(result, out / "sensitivity.png")
@@ -211,7 +210,7 @@ def _stage_exploration(cfg, run_dir, *, resume, log, workers, progress):
         ex = replace(ex, vec=replace(ex.vec, num_workers=workers))
     out = run_dir / "exploration"
     summary = train_exploration(ex, out, sens.thresholds, resume=resume, log=log,
-                                progress=(lambda d, t, i: progress(d, t, i)) if progress else None)
+                                progress=progress)
     return {"env_steps": int(summary["env_steps"]), "wall_s": summary["wall_s"],
             "outputs": [str(out / "exploration_policy.pt"), str(out / "estimator.pt")]}
 
@@ -234,7 +233,7 @@ def _stage_thresholds(cfg, run_dir, *, resume, log, workers, progress):
     rng = np.random.default_rng([tc.seed, cfg.seed])
     switch_steps = rng.integers(tc.min_switch_step, cap_steps + 1, size=tc.episodes)
     records = run_episodes(bundle, episodes=tc.episodes, seed=tc.seed + cfg.seed, switch_steps=switch_steps,
-                           workers=workers, progress=(lambda d, t: progress(d, t)) if progress else None,
+                           workers=workers, progress=progress,
                            task_horizon_steps=cfg.task_policy.vec.env.horizon_steps)
     success = np.array([r.success for r in records])
     if not success.any():
