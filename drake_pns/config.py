@@ -46,6 +46,13 @@ class EnvConfig:
     episode [m]. Unlike closeness_bonus it pays nothing for leaving the object where it
     started (measured on Edge Pushing: with closeness_bonus the policy learned to stand still,
     whose bonus was 20 x (0.5 - 0.37) = 2.6)."""
+    dense_progress: float = 0.0
+    """Dense shaping for task-policy training: every step adds dense_progress x (d_before -
+    d_after), the object's distance to the target gained in that step [m] (negative when it moves
+    away). Over an episode it sums to dense_progress x (d_start - d_end), like progress_bonus,
+    but arrives when the object moves instead of at the episode's end, and costs the policy
+    nothing for waiting (no discount term: the paper's horizon stays, and a per-step cost would
+    make a deliberate -15 failure cheaper than waiting). Success is still the paper's criterion."""
     mode: str = "task"
     """'task': the task's rewards and endings (drake_pns.envs.task_rules.evaluate_step);
     'exploration': exploration episodes (task_rules.evaluate_exploration_step): no task reward,
@@ -68,6 +75,8 @@ class EnvConfig:
         for name in ("object_xy_noise", "object_yaw_range", "pusher_xy_noise"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"EnvConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.dense_progress < 0:
+            raise ConfigError(f"EnvConfig.dense_progress must be >= 0, got {self.dense_progress}")
         if self.progress_bonus < 0:
             raise ConfigError(f"EnvConfig.progress_bonus must be >= 0, got {self.progress_bonus}")
         if self.closeness_bonus < 0:

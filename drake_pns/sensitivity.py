@@ -22,6 +22,13 @@ Choices where the paper is silent (not yet in docs/DESIGN.md):
     alpha = 1, loc = 0 is a * (1 - eps / upper)^(beta-1).
 
   A mode below 0 means g decreases on all of eps >= 0; the peak is then at eps = 0.
+- A property counts as relevant only if its data show a decline: a one-sided two-proportion
+  z-test of the success rate over the two smallest error levels against the two largest
+  (``decline_p_value``) must reject "no decline" at DEFAULT_ALPHA = 0.05. Otherwise its curve is
+  flat within the sampling noise, the fit's crossing (if any) is a fit to noise, and the
+  property is marked saturated with threshold eps_max (measured on Striking: static friction,
+  which Drake's discrete solvers ignore, got a "threshold" of 0.50 from a flat curve,
+  33/60 ... 25/60, z = 1.5).
 - Fits are weighted by trials (sigma = 1 / sqrt(n) in curve_fit); the reported RMSE is the
   trial-weighted RMSE, and select_best_fit picks the family with the lowest one.
 """
@@ -37,6 +44,7 @@ from drake_pns.io import check_names, read_schema_json, write_json_atomic
 SCHEMA = "drake_pns.sensitivity"
 SCHEMA_VERSION = 1
 DEFAULT_P = 0.9  # our choice; the paper gives no number
+DEFAULT_ALPHA = 0.05  # significance level of the decline test (our choice)
 ERROR_SPAN = 2.0  # largest absolute error in the normalised [-1, 1] space
 FAMILIES = ("gaussian", "beta", "gamma")
 PARAM_NAMES = {
@@ -317,6 +325,8 @@ class PropertySensitivity:
     fit: UnimodalFit
     threshold: float
     saturated: bool
+    decline_p: float = float("nan")
+    """decline_p_value of the data (NaN in files written before the test existed)."""
 
     @property
     def name(self):
@@ -348,22 +358,50 @@ class SensitivityResult:
         raise KeyError(f"no property {name!r}; known: {', '.join(self.names)}")
 
 
-def sensitivity_thresholds(datasets, p=DEFAULT_P, families=FAMILIES, eps_max=ERROR_SPAN, meta=None):
-    """Fit each property's data (best family by weighted RMSE) and compute its threshold."""
+def decline_p_value(data, k=2):
+    """One-sided p-value of "success does not decline with the error": a two-proportion z-test
+    of the pooled success rate over the k smallest error levels against the k largest
+    (normal approximation, pooled variance). Small: the data show a decline."""
+    order = np.argsort(data.levels)
+    lo, hi = order[:k], order[-k:]
+    s1, n1 = float(data.successes[lo].sum()), float(data.trials[lo].sum())
+    s2, n2 = float(data.successes[hi].sum()), float(data.trials[hi].sum())
+    pooled = (s1 + s2) / (n1 + n2)
+    se = np.sqrt(pooled * (1.0 - pooled) * (1.0 / n1 + 1.0 / n2))
+    if se == 0.0:  # all successes or all failures everywhere: no decline
+        return 1.0
+    return float(stats.norm.sf((s1 / n1 - s2 / n2) / se))
+
+
+def sensitivity_thresholds(datasets, p=DEFAULT_P, families=FAMILIES, eps_max=ERROR_SPAN, meta=None,
+                           alpha=DEFAULT_ALPHA):
+    """Fit each property's data (best family by weighted RMSE) and compute its threshold; a
+    property without a significant decline (decline_p_value >= alpha) is saturated at eps_max."""
     out = []
     for data in datasets:
         fit = select_best_fit(data.levels, data.success_rate, data.trials, families, upper=eps_max)
         th = threshold(fit, p, eps_max)
-        # A crossing beyond the largest measured error is an extrapolation of the fit: the data
-        # never showed the decline, so it counts as saturated too.
-        saturated = th.saturated or th.value > float(np.max(data.levels))
-        if saturated:
+        p_decline = decline_p_value(data)
+        value = th.value
+        if p_decline >= alpha:
+            saturated, value = True, float(eps_max)
             warnings.warn(
-                f"{data.name}: success stays above {p:g} x max over the measured errors "
-                f"(threshold {th.value:g} beyond them or at eps_max = {eps_max:g}; saturated)",
+                f"{data.name}: no significant decline of success with the error (one-sided p = "
+                f"{p_decline:.3f} >= {alpha:g}; the fit crossed p x max at {th.value:g}): saturated, "
+                f"threshold eps_max = {eps_max:g}",
                 stacklevel=2,
             )
-        out.append(PropertySensitivity(data, fit, th.value, saturated))
+        else:
+            # A crossing beyond the largest measured error is an extrapolation of the fit: the
+            # data never showed the decline there, so it counts as saturated too.
+            saturated = th.saturated or th.value > float(np.max(data.levels))
+            if saturated:
+                warnings.warn(
+                    f"{data.name}: success stays above {p:g} x max over the measured errors "
+                    f"(threshold {th.value:g} beyond them or at eps_max = {eps_max:g}; saturated)",
+                    stacklevel=2,
+                )
+        out.append(PropertySensitivity(data, fit, value, saturated, p_decline))
     return SensitivityResult(tuple(out), float(p), float(eps_max), dict(meta or {}))
 
 
@@ -385,6 +423,7 @@ def save_sensitivity(path, result):
                     "fit": ps.fit.to_dict(),
                     "threshold": ps.threshold,
                     "saturated": ps.saturated,
+                    "decline_p": ps.decline_p,
                 }
                 for ps in result.properties
             ],
@@ -402,6 +441,7 @@ def load_sensitivity(path, names=None):
             UnimodalFit.from_dict(e["fit"]),
             float(e["threshold"]),
             bool(e["saturated"]),
+            float(e.get("decline_p", float("nan"))),
         )
         for e in d["properties"]
     )

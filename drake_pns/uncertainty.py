@@ -98,22 +98,31 @@ class UncertaintyThresholds:
             raise ValueError(f"{len(self.names)} names but thresholds of shape {self.thresholds.shape}")
 
 
-def compute_thresholds(names, uncertainties, success, estimator_id, q=DEFAULT_Q):
-    """percentile_thresholds wrapped with its provenance."""
+def compute_thresholds(names, uncertainties, success, estimator_id, q=DEFAULT_Q, relevant=None):
+    """percentile_thresholds wrapped with its provenance. relevant: (P,) bool, None = all; a
+    property the task is insensitive to (False: saturated in the sensitivity stage) gets the
+    threshold +inf, so the switch never waits for it (its uncertainty need not shrink: the task
+    succeeds at any error in its range)."""
     th = percentile_thresholds(uncertainties, success, q)
+    if relevant is not None:
+        relevant = np.asarray(relevant, dtype=bool)
+        if relevant.shape != th.shape:
+            raise ValueError(f"relevant mask of shape {relevant.shape} for {th.shape[0]} properties")
+        th = np.where(relevant, th, np.inf)
     ok = np.asarray(success)
     return UncertaintyThresholds(tuple(names), th, float(q), str(estimator_id), int(ok.sum()), int(ok.size))
 
 
 def save_thresholds(path, th):
-    """Write UncertaintyThresholds to JSON (atomic)."""
+    """Write UncertaintyThresholds to JSON (atomic); an infinite threshold (a property the
+    switch ignores) is written as null."""
     write_json_atomic(
         path,
         {
             "schema": SCHEMA,
             "schema_version": SCHEMA_VERSION,
             "property_names": list(th.names),
-            "thresholds": th.thresholds.tolist(),
+            "thresholds": [float(t) if np.isfinite(t) else None for t in th.thresholds],
             "q": th.q,
             "estimator_id": th.estimator_id,
             "n_success": th.n_success,
@@ -132,7 +141,7 @@ def load_thresholds(path, names=None, estimator_id=None):
         )
     return UncertaintyThresholds(
         tuple(d["property_names"]),
-        d["thresholds"],
+        [np.inf if t is None else float(t) for t in d["thresholds"]],
         float(d["q"]),
         d["estimator_id"],
         int(d["n_success"]),

@@ -107,3 +107,26 @@ def test_progress_bonus_pays_only_for_distance_gained():
     assert progress_bonus(40.0, target, start, start) == 0.0  # standing still earns nothing
     assert abs(progress_bonus(40.0, target, start, (0.62, 0.0)) - 40.0 * 0.27) < 1e-12
     assert progress_bonus(40.0, target, start, (0.2, 0.0)) == 0.0  # moved away: no penalty either
+
+
+def test_dense_progress_sums_to_the_distance_gained_over_the_episode():
+    # Two identical episodes (same seed and actions), with and without the dense term: the
+    # difference of their reward sums is 40 x (d_start - d_now), whatever the path.
+    plain = ManipulationEnv(EnvConfig(task="striking"))
+    dense = ManipulationEnv(EnvConfig(task="striking", dense_progress=40.0))
+    sums = []
+    for e in (plain, dense):
+        e.reset(np.random.default_rng(3))
+        total = 0.0
+        for k in range(14):  # push the puck forward, then back off
+            r = e.step(np.array([0.6, 0.0]) if k < 8 else np.array([-0.5, 0.0]))
+            total += r.reward
+            assert not r.terminated
+        sums.append(total)
+    target = np.array(layout.STRIKING.target_center)
+    d0 = np.hypot(*(np.array(layout.STRIKING.object_start) - target))
+    d1 = np.hypot(*(dense.sim.object_pose()[:2] - target))
+    assert d0 - d1 > 0.05  # the puck really moved towards the target
+    assert sums[1] - sums[0] == pytest.approx(40.0 * (d0 - d1), abs=1e-9)
+    moved_away = task_rules.dense_progress(40.0, target, (0.3, 0.0), (0.2, 0.0))
+    assert moved_away == pytest.approx(-40.0 * 0.10)  # 0.05 m -> 0.15 m from the target: moving away costs

@@ -66,3 +66,24 @@ def test_thresholds_mismatch_names_the_file(tmp_path):
         unc.load_thresholds(path, names=("mass", "com_y"))
     with pytest.raises(ValueError, match=r"thresholds\.json.*'ens-abc123'.*'ens-other'"):
         unc.load_thresholds(path, estimator_id="ens-other")
+
+
+def test_task_insensitive_property_gets_no_switch_condition(tmp_path):
+    import json
+
+    from drake_pns.switching import should_switch
+
+    u = np.array([[0.10, 0.50], [0.20, 0.55], [0.30, 0.60]])
+    th = unc.compute_thresholds(("dynamic_friction", "mass"), u, np.array([True, True, True]), "ens",
+                                q=50.0, relevant=np.array([True, False]))
+    assert th.thresholds[0] == pytest.approx(0.20) and th.thresholds[1] == np.inf
+    path = tmp_path / "thresholds.json"
+    unc.save_thresholds(path, th)
+    assert json.loads(path.read_text())["thresholds"] == [pytest.approx(0.20), None]  # strict JSON
+    loaded = unc.load_thresholds(path)
+    assert loaded.thresholds[1] == np.inf
+    # the switch waits for dynamic friction only, whatever mass's uncertainty
+    assert should_switch(np.array([0.19, 0.9]), loaded.thresholds, 0.1, 2.5)
+    assert not should_switch(np.array([0.21, 0.0]), loaded.thresholds, 0.1, 2.5)
+    with pytest.raises(ValueError, match="relevant mask"):
+        unc.compute_thresholds(("a", "b"), u, np.array([True] * 3), "ens", relevant=np.array([True]))

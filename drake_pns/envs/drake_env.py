@@ -43,6 +43,7 @@ class ManipulationEnv(Env):
         self._com = (0.0, 0.0)
         self.target = np.array(self.layout.target_center)
         self._start_xy = tuple(self.layout.object_start)
+        self._previous_xy = self._start_xy
         self.steps = 0
 
     @property
@@ -75,6 +76,7 @@ class ManipulationEnv(Env):
                 pusher = _keep_clear(obj, pusher, L)
         self._properties = props
         self._start_xy = (float(obj[0]), float(obj[1]))
+        self._previous_xy = self._start_xy
         self._com = (props[self.property_set.index("com_x")], props[self.property_set.index("com_y")])
         if self._owns_sim:
             self.sim.reset(props, obj, pusher)
@@ -128,6 +130,9 @@ class ManipulationEnv(Env):
         if truncated and task_rules.in_target(self.task, self.target, pose[:2]):
             success = True  # in the target at the horizon counts, moving or not (paper)
         reward = outcome.reward
+        if self.config.dense_progress:
+            reward += task_rules.dense_progress(self.config.dense_progress, self.target, self._previous_xy, pose[:2])
+        self._previous_xy = (float(pose[0]), float(pose[1]))
         if (outcome.terminated or truncated) and not outcome.failure:
             if self.config.closeness_bonus:
                 reward += task_rules.closeness_bonus(self.config.closeness_bonus, self.target, pose[:2])

@@ -81,12 +81,20 @@ CLOSENESS_RADIUS = 0.5  # [m]
 
 def closeness_bonus(weight, target, object_xy):
     """Shaping bonus at a non-failure episode end: weight * max(0, 0.5 m - distance)."""
-    d = math.hypot(float(object_xy[0]) - float(target[0]), float(object_xy[1]) - float(target[1]))
-    return weight * max(0.0, CLOSENESS_RADIUS - d)
+    return weight * max(0.0, CLOSENESS_RADIUS - distance_to_target(target, object_xy))
 
 
 def progress_bonus(weight, target, start_xy, object_xy):
     """Shaping bonus at a non-failure episode end: weight * max(0, d_start - d_end) [m]."""
-    d0 = math.hypot(float(start_xy[0]) - float(target[0]), float(start_xy[1]) - float(target[1]))
-    d1 = math.hypot(float(object_xy[0]) - float(target[0]), float(object_xy[1]) - float(target[1]))
-    return weight * max(0.0, d0 - d1)
+    return weight * max(0.0, distance_to_target(target, start_xy) - distance_to_target(target, object_xy))
+
+
+def distance_to_target(target, object_xy):
+    """Distance from the object's centre to the target [m]."""
+    return math.hypot(float(object_xy[0]) - float(target[0]), float(object_xy[1]) - float(target[1]))
+
+
+def dense_progress(weight, target, previous_xy, object_xy):
+    """Per-step shaping: weight x (distance before - distance after) [m]; sums over an episode
+    to weight x (d_start - d_end)."""
+    return weight * (distance_to_target(target, previous_xy) - distance_to_target(target, object_xy))

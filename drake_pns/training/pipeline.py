@@ -217,6 +217,7 @@ def _stage_exploration(cfg, run_dir, *, resume, log, workers, progress):
 
 def _stage_thresholds(cfg, run_dir, *, resume, log, workers, progress):
     from drake_pns.evaluation import records_to_jsonable, run_episodes
+    from drake_pns.sensitivity import load_sensitivity
     from drake_pns.training.exploration_stage import load_estimator, load_exploration_policy
     from drake_pns.training.task_policy import load_task_policy
     from drake_pns.uncertainty import compute_thresholds, save_thresholds
@@ -240,7 +241,9 @@ def _stage_thresholds(cfg, run_dir, *, resume, log, workers, progress):
         raise PipelineError(f"uncertainty-threshold stage: none of {len(records)} one-shot episodes succeeded; "
                            "no threshold can be computed (train the task policy longer)")
     unc = np.array([r.uncertainty_normalised for r in records])
-    th = compute_thresholds(pset.names, unc, success, bundle.estimator_id, q=tc.q)
+    sens = load_sensitivity(run_dir / "sensitivity" / "sensitivity.json", names=pset.names)
+    relevant = np.array([not ps.saturated for ps in sens.properties])
+    th = compute_thresholds(pset.names, unc, success, bundle.estimator_id, q=tc.q, relevant=relevant)
     out = run_dir / "uncertainty_thresholds"
     out.mkdir(parents=True, exist_ok=True)
     save_thresholds(out / FILES["uncertainty_thresholds"], th)
@@ -250,8 +253,9 @@ def _stage_thresholds(cfg, run_dir, *, resume, log, workers, progress):
     deploy = assemble_deploy(cfg, run_dir)
     env_steps = int(sum(r.steps for r in records))
     log("uncertainty thresholds [normalised std]: " + ", ".join(
-        f"{n} {t:.3f}" for n, t in zip(pset.names, th.thresholds)) + f" ({int(success.sum())}/{len(records)} succeeded)")
-    return {"env_steps": env_steps, "thresholds": dict(zip(pset.names, map(float, th.thresholds))),
+        f"{n} {t:.3f}" if np.isfinite(t) else f"{n} none (task-insensitive)" for n, t in zip(pset.names, th.thresholds)) + f" ({int(success.sum())}/{len(records)} succeeded)")
+    return {"env_steps": env_steps,
+            "thresholds": {n: (float(t) if np.isfinite(t) else None) for n, t in zip(pset.names, th.thresholds)},
             "success_rate_forced_switch": float(success.mean()), "outputs": [str(deploy)]}
 
 
