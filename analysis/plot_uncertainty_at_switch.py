@@ -40,7 +40,8 @@ def plot_uncertainty_at_switch(names, records, out, thresholds=None, q=None, bin
     for j, (ax, name) in enumerate(zip(axes.flat, names)):
         finite = np.isfinite(u[:, j])
         lo, hi = (float(u[finite, j].min()), float(u[finite, j].max())) if finite.any() else (0.0, 1.0)
-        if thresholds is not None:
+        has_line = thresholds is not None and np.isfinite(thresholds[j])  # inf: the switch ignores it
+        if has_line:
             lo, hi = min(lo, thresholds[j]), max(hi, thresholds[j])
         edges = np.linspace(lo, hi if hi > lo else lo + 1e-3, bins + 1)
         top = 1
@@ -59,12 +60,12 @@ def plot_uncertainty_at_switch(names, records, out, thresholds=None, q=None, bin
         for mask, colour, y in ((ok, "tab:green", -0.08), (~ok, "tab:red", -0.18)):
             vals = u[mask & finite, j]
             ax.plot(vals, (y + rng.uniform(-0.03, 0.03, vals.size)) * top, "|", color=colour, ms=6, alpha=0.6)
-        if thresholds is not None:
+        if has_line:
             below = float(np.mean(u[ok, j] <= thresholds[j])) if ok.any() else math.nan
             tag = f"threshold {thresholds[j]:.3g}" + (f" (q = {q:g} %)" if q is not None else "")
             ax.axvline(thresholds[j], ls="--", color="k", label=f"{tag}\n{below:.0%} of successes below")
         ax.set_ylim(-0.25 * top, 1.1 * top)
-        ax.set_title(name)
+        ax.set_title(name if thresholds is None or has_line else f"{name} (no threshold: task-insensitive)")
         ax.set_xlabel("uncertainty at switch [normalised std]")
         ax.set_ylabel("trials")
         ax.grid(True, alpha=0.3)

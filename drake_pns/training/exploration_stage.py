@@ -67,8 +67,11 @@ class ExplorationConfig:
     """'lstm' (paper) or 'transformer' (the paper's alternative)."""
     ensemble_size: int = 5
     estimator_learning_rate: float = 1e-3
-    estimator_epochs: int = 1
-    estimator_minibatch_envs: int = 64
+    estimator_epochs: int = 3
+    """Passes of the NLL over each update's rollout. With our 128 environments one pass of
+    64-column minibatches is 2 gradient steps per update (146 in a 600 k-step stage: the
+    estimator stayed at the prior); 3 passes of 32 columns are 12 (~5 s per update here)."""
+    estimator_minibatch_envs: int = 32
     checkpoint_every: int = 5
     init_std: float = 0.5
     """Initial action std: at 1.0 random pushes ended 99 % of the first episodes by a violation."""

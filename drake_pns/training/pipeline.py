@@ -92,7 +92,7 @@ class PipelineConfig:
         cfg = cls(task=task)
         if task == "edge_pushing":
             tp = cfg.task_policy
-            env = replace(tp.vec.env, closeness_bonus=0.0, progress_bonus=40.0)
+            env = replace(tp.vec.env, closeness_bonus=0.0, progress_bonus=40.0, dense_progress=0.0)
             cfg = replace(cfg, task_policy=replace(tp, vec=replace(tp.vec, env=env)))
         return cfg
 

@@ -31,9 +31,12 @@ from drake_pns.training.logs import StageLog, prepare_run_dir
 @dataclass(frozen=True)
 class TaskPolicyConfig:
     vec: VecEnvConfig = VecEnvConfig(
-        env=EnvConfig(task="striking", randomize_initial_state=True, object_xy_noise=0.06, closeness_bonus=20.0),
+        env=EnvConfig(task="striking", randomize_initial_state=True, object_xy_noise=0.06, closeness_bonus=20.0,
+                      dense_progress=40.0),
         num_envs=256,
     )
+    """Striking's shaping: the closeness bonus at episode ends and the dense progress term
+    (measured, docs/DESIGN.md: held-out success 0.56 vs 0.40 without it at 1.2 M steps)."""
     ppo: PPOConfig = PPOConfig(minibatch_size=1024)
     """Adaptive KL adapted per epoch (PPOConfig). Measured alternative: a linear decay
     3e-4 -> 3e-5 with init_std 0.6 learned slower (success over the training window 0.11 vs 0.33
