@@ -25,6 +25,11 @@ class EnvConfig:
     by exploration."""
     object_xy_noise: float = 0.03
     """Half-width of the uniform perturbation of the object's start position [m]."""
+    object_x_extra: float = 0.0
+    """Extends the upper end of the object's start x perturbation [m]: x in [-noise, noise +
+    extra] (+x points to the target). Striking uses it so the task policy also learns to strike
+    a puck resting further ahead, where a too-gentle first strike leaves it (measured: 21 % of
+    held-out episodes ended with the puck at rest within reach and never struck again)."""
     object_yaw_range: float = 3.141592653589793
     """Half-width of the uniform perturbation of the object's start yaw [rad]."""
     pusher_xy_noise: float = 0.05
@@ -53,6 +58,14 @@ class EnvConfig:
     but arrives when the object moves instead of at the episode's end, and costs the policy
     nothing for waiting (no discount term: the paper's horizon stays, and a per-step cost would
     make a deliberate -15 failure cheaper than waiting). Success is still the paper's criterion."""
+    stall_truncate_steps: int = 0
+    """Training only (0 = off, the paper's episodes): truncate a task episode, with the value
+    bootstrapped (a time-out, not a failure), once the object has moved and then rested for
+    this many consecutive steps without a success or failure deciding the episode. Measured on
+    Striking: episodes whose puck stopped within the pusher's reach ran to the 300-step horizon
+    with the policy hovering behind it; they were 21 % of held-out episodes and most of the
+    training samples (mean episode length 124-164 steps with starts further ahead). Evaluation
+    always runs the full horizon."""
     mode: str = "task"
     """'task': the task's rewards and endings (drake_pns.envs.task_rules.evaluate_step);
     'exploration': exploration episodes (task_rules.evaluate_exploration_step): no task reward,
@@ -72,7 +85,7 @@ class EnvConfig:
             raise ConfigError(
                 f"EnvConfig.task: unknown task {self.task!r}; use striking, edge_pushing or cartpole"
             )
-        for name in ("object_xy_noise", "object_yaw_range", "pusher_xy_noise"):
+        for name in ("object_xy_noise", "object_x_extra", "object_yaw_range", "pusher_xy_noise"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"EnvConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.dense_progress < 0:
@@ -81,6 +94,8 @@ class EnvConfig:
             raise ConfigError(f"EnvConfig.progress_bonus must be >= 0, got {self.progress_bonus}")
         if self.closeness_bonus < 0:
             raise ConfigError(f"EnvConfig.closeness_bonus must be >= 0, got {self.closeness_bonus}")
+        if self.stall_truncate_steps < 0:
+            raise ConfigError(f"EnvConfig.stall_truncate_steps must be >= 0, got {self.stall_truncate_steps}")
         if self.horizon_steps < 0:
             raise ConfigError(f"EnvConfig.horizon_steps must be >= 0, got {self.horizon_steps}")
 

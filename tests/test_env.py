@@ -130,3 +130,26 @@ def test_dense_progress_sums_to_the_distance_gained_over_the_episode():
     assert sums[1] - sums[0] == pytest.approx(40.0 * (d0 - d1), abs=1e-9)
     moved_away = task_rules.dense_progress(40.0, target, (0.3, 0.0), (0.2, 0.0))
     assert moved_away == pytest.approx(-40.0 * 0.10)  # 0.05 m -> 0.15 m from the target: moving away costs
+
+
+def test_stall_truncation_cuts_a_resting_puck_after_it_moved_only():
+    cfg = EnvConfig(task="striking", stall_truncate_steps=10)
+    env = ManipulationEnv(cfg)
+    env.reset(np.random.default_rng(2), properties=STRIKING.nominal())
+    for _ in range(30):  # the puck has not moved yet: waiting never truncates
+        r = env.step(np.zeros(2))
+        assert not r.truncated and not r.terminated
+    steps = 0
+    while True:  # a gentle push, then back off; the puck comes to rest within reach
+        steps += 1
+        r = env.step(np.array([0.3, 0.0]) if steps <= 12 else np.array([-0.3, 0.0]))
+        if r.terminated or r.truncated:
+            break
+        assert steps < 200
+    assert r.truncated and not r.terminated and not r.success and not r.failure
+    assert env.sim.object_pose()[0] < layout.STRIKING.pusher_workspace.x_max + 0.05  # within reach
+    off = ManipulationEnv(EnvConfig(task="striking"))  # the default (evaluation): the full horizon
+    off.reset(np.random.default_rng(2), properties=STRIKING.nominal())
+    for k in range(30 + steps + 10):
+        r = off.step(np.zeros(2) if k < 30 else (np.array([0.3, 0.0]) if k < 42 else np.array([-0.3, 0.0])))
+        assert not r.truncated and not r.terminated

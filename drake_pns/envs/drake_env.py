@@ -44,6 +44,7 @@ class ManipulationEnv(Env):
         self.target = np.array(self.layout.target_center)
         self._start_xy = tuple(self.layout.object_start)
         self._previous_xy = self._start_xy
+        self._moved, self._rest_steps = False, 0
         self.steps = 0
 
     @property
@@ -70,7 +71,7 @@ class ManipulationEnv(Env):
             if cfg.randomize_initial_state:
                 obj = obj + rng.uniform(
                     [-cfg.object_xy_noise, -cfg.object_xy_noise, -cfg.object_yaw_range],
-                    [cfg.object_xy_noise, cfg.object_xy_noise, cfg.object_yaw_range],
+                    [cfg.object_xy_noise + cfg.object_x_extra, cfg.object_xy_noise, cfg.object_yaw_range],
                 )
                 pusher = pusher + rng.uniform(-cfg.pusher_xy_noise, cfg.pusher_xy_noise, size=2)
                 pusher = _keep_clear(obj, pusher, L)
@@ -84,6 +85,7 @@ class ManipulationEnv(Env):
             self.sim.reset_state(props, obj, pusher)
         self.noise.reset(rng)
         self.steps = 0
+        self._moved, self._rest_steps = False, 0
         return self.observe()
 
     def observe(self):
@@ -125,7 +127,7 @@ class ManipulationEnv(Env):
         outcome = task_rules.evaluate_step(
             self.task, self.target, pose[:2], math.hypot(vel[0], vel[1]), pusher, self.com_world(pose)
         )
-        truncated = not outcome.terminated and self.steps >= self.horizon_steps
+        truncated = not outcome.terminated and (self.steps >= self.horizon_steps or self._stalled(vel))
         success = outcome.success
         if truncated and task_rules.in_target(self.task, self.target, pose[:2]):
             success = True  # in the target at the horizon counts, moving or not (paper)
@@ -140,6 +142,15 @@ class ManipulationEnv(Env):
                 reward += task_rules.progress_bonus(self.config.progress_bonus, self.target, self._start_xy, pose[:2])
         obs = self.noise(self._rng, true_observation(pose, pusher))
         return StepResult(obs, reward, outcome.terminated, truncated, success, outcome.failure)
+
+    def _stalled(self, vel):
+        """EnvConfig.stall_truncate_steps: the object moved, then rested that many steps."""
+        if not self.config.stall_truncate_steps:
+            return False
+        resting = math.hypot(vel[0], vel[1]) < task_rules.REST_SPEED
+        self._moved = self._moved or not resting
+        self._rest_steps = self._rest_steps + 1 if (self._moved and resting) else 0
+        return self._rest_steps >= self.config.stall_truncate_steps
 
     def observe_safe(self):
         try:
