@@ -88,12 +88,15 @@ class PipelineConfig:
     def for_task(cls, task):
         """The default configuration of a task. Edge Pushing shapes with the progress bonus
         (40 x metres gained towards the target) instead of the closeness bonus: with the
-        closeness bonus its task policy learned to stand still (0 % success at 0.8 M steps)."""
+        closeness bonus its task policy learned to stand still (0 % success at 0.8 M steps).
+        It keeps the settings of its shipped run (nominal-centred starts, no stall truncation,
+        no dense term, evaluation every 100 updates)."""
         cfg = cls(task=task)
         if task == "edge_pushing":
             tp = cfg.task_policy
-            env = replace(tp.vec.env, closeness_bonus=0.0, progress_bonus=40.0, dense_progress=0.0)
-            cfg = replace(cfg, task_policy=replace(tp, vec=replace(tp.vec, env=env)))
+            env = replace(tp.vec.env, closeness_bonus=0.0, progress_bonus=40.0, dense_progress=0.0,
+                          object_x_extra=0.0, stall_truncate_steps=0)
+            cfg = replace(cfg, task_policy=replace(tp, vec=replace(tp.vec, env=env), eval_every=100))
         return cfg
 
     def resolved(self):

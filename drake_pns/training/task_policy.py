@@ -31,25 +31,27 @@ from drake_pns.training.logs import StageLog, prepare_run_dir
 @dataclass(frozen=True)
 class TaskPolicyConfig:
     vec: VecEnvConfig = VecEnvConfig(
-        env=EnvConfig(task="striking", randomize_initial_state=True, object_xy_noise=0.06, closeness_bonus=20.0,
-                      dense_progress=40.0),
+        env=EnvConfig(task="striking", randomize_initial_state=True, object_xy_noise=0.06, object_x_extra=0.11,
+                      closeness_bonus=20.0, dense_progress=40.0, stall_truncate_steps=36),
         num_envs=256,
     )
-    """Striking's shaping: the closeness bonus at episode ends and the dense progress term
-    (measured, docs/DESIGN.md: held-out success 0.56 vs 0.40 without it at 1.2 M steps)."""
+    """Striking's training environment (docs/DESIGN.md, "What we measured while tuning"): the
+    closeness bonus at episode ends plus the dense progress term, starts up to 0.11 m further
+    ahead, and stalled episodes truncated after 1.5 s at rest. Edge Pushing replaces these in
+    PipelineConfig.for_task."""
     ppo: PPOConfig = PPOConfig(minibatch_size=1024)
     """Adaptive KL adapted per epoch (PPOConfig). Measured alternative: a linear decay
     3e-4 -> 3e-5 with init_std 0.6 learned slower (success over the training window 0.11 vs 0.33
     at 1.4 M steps), so it is not the default."""
     rollout_steps: int = 16
     """Steps per environment between updates (paper: 16 for the task policy)."""
-    total_env_steps: int = 6_000_000
+    total_env_steps: int = 5_000_000
     checkpoint_every: int = 10
     """Updates between checkpoints."""
     success_window: int = 10
     """Updates over which the training success rate is averaged (logged). It over-weights short
     episodes (a window of time holds more of them), so best.pt is chosen by evaluation."""
-    eval_every: int = 100
+    eval_every: int = 50
     """Updates between held-out evaluations (deterministic policy, fresh seed); best.pt keeps
     the checkpoint with the highest evaluated success rate. 0 disables."""
     eval_episodes: int = 100
