@@ -153,3 +153,29 @@ def test_stall_truncation_cuts_a_resting_puck_after_it_moved_only():
     for k in range(30 + steps + 10):
         r = off.step(np.zeros(2) if k < 30 else (np.array([0.3, 0.0]) if k < 42 else np.array([-0.3, 0.0])))
         assert not r.truncated and not r.terminated
+
+
+def test_free_slide_pays_for_sliding_clear_of_the_pusher_only():
+    reach = layout.PUCK_RADIUS + layout.PUSHER_RADIUS
+    assert task_rules.free_slide("striking", (0.0, 0.0), 0.05, (-(reach + 0.02), 0.0)) == pytest.approx(0.5)
+    assert task_rules.free_slide("striking", (0.0, 0.0), 0.3, (-(reach + 0.02), 0.0)) == 1.0  # clipped
+    assert task_rules.free_slide("striking", (0.0, 0.0), 0.3, (-reach, 0.0)) == 0.0  # carried by the pusher
+    # a box is touched up to its half diagonal away
+    assert task_rules.free_slide("edge_pushing", (0.4, 0.0), 0.3, (0.4 - 0.075, 0.0)) == 0.0
+    assert task_rules.free_slide("edge_pushing", (0.4, 0.0), 0.3, (0.4 - 0.095, 0.0)) == 1.0
+
+
+def test_exploration_step_reward_is_the_true_state_slide_signal():
+    # In exploration mode the environment's reward is free_slide of the true state: 0 at rest
+    # whatever the observation noise, positive once a strike sends the puck off the pusher.
+    env = ManipulationEnv(EnvConfig(task="striking", mode="exploration", horizon_steps=60,
+                                    exploration_max_displacement=0.5))
+    env.reset(np.random.default_rng(4), properties=STRIKING.nominal())
+    rewards = [env.step(np.zeros(2)).reward for _ in range(5)]
+    assert rewards == [0.0] * 5
+    for k in range(40):
+        r = env.step(np.array([0.5, 0.0]) if k < 6 else (np.array([-0.5, 0.0]) if k < 14 else np.zeros(2)))
+        rewards.append(r.reward)
+        if r.terminated:
+            break
+    assert max(rewards) > 0.3 and not r.failure

@@ -123,7 +123,11 @@ class ManipulationEnv(Env):
             )
             truncated = not outcome.terminated and self.steps >= self.horizon_steps
             obs = self.noise(self._rng, true_observation(pose, pusher))
-            return StepResult(obs, outcome.reward, outcome.terminated, truncated, False, outcome.failure)
+            # The reward of an exploration step is the free-slide signal (0 on a failure); the
+            # learner adds the estimation and failure rewards (training/exploration_stage.py).
+            slide = 0.0 if outcome.failure else task_rules.free_slide(
+                self.task, pose[:2], math.hypot(vel[0], vel[1]), pusher)
+            return StepResult(obs, slide, outcome.terminated, truncated, False, outcome.failure)
         outcome = task_rules.evaluate_step(
             self.task, self.target, pose[:2], math.hypot(vel[0], vel[1]), pusher, self.com_world(pose)
         )

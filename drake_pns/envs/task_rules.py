@@ -76,6 +76,30 @@ def evaluate_exploration_step(task, start_xy, object_xy, pusher_xy, com_xy_world
     return CONTINUE
 
 
+SLIDE_SPEED_SCALE = 0.1  # [m/s]
+CONTACT_MARGIN = 0.005  # [m]
+
+
+def contact_reach(task):
+    """Largest centre distance object-pusher at which they can touch [m]: puck radius, or the
+    box's half diagonal, plus the pusher radius."""
+    if task == "striking":
+        return layout.PUCK_RADIUS + layout.PUSHER_RADIUS
+    return math.hypot(0.5 * layout.BOX_SIZE[0], 0.5 * layout.BOX_SIZE[1]) + layout.PUSHER_RADIUS
+
+
+def free_slide(task, object_xy, object_speed, pusher_xy):
+    """The exploration environment's shaping signal, from the true state: min(object speed /
+    0.1 m/s, 1) while the object moves with the pusher clear of it (centre distance beyond
+    contact_reach + 5 mm), else 0. Only a freely sliding object decelerates by its dynamic
+    friction (mu_d g); one carried by the kinematic pusher shows its friction nowhere in the
+    observation."""
+    gap = math.hypot(float(object_xy[0]) - float(pusher_xy[0]), float(object_xy[1]) - float(pusher_xy[1]))
+    if gap <= contact_reach(task) + CONTACT_MARGIN:
+        return 0.0
+    return min(float(object_speed) / SLIDE_SPEED_SCALE, 1.0)
+
+
 CLOSENESS_RADIUS = 0.5  # [m]
 
 

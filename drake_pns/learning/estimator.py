@@ -356,16 +356,6 @@ def exploration_reward(estimate_normalised, truth_normalised, thresholds, r_esti
     return torch.where(failed.bool(), zero + r_failure, reward)
 
 
-def motion_bonus(obs, next_obs, dones, weight, scale=0.01):
-    """Our shaping for the explorer: weight x min(|object displacement| / scale, 1) per step,
-    from consecutive observations (object x, y are obs[:, :2]) [m]; 0 where the episode ended
-    (next_obs then belongs to the next episode). Without it the explorer learned to keep still
-    (a poke risks the failure reward before the estimator can turn it into an accurate estimate).
-    obs, next_obs (N, D); dones (N,) bool -> (N,)."""
-    step = (next_obs[:, :2] - obs[:, :2]).norm(dim=-1)
-    return torch.where(dones.bool(), torch.zeros_like(step), weight * (step / scale).clamp(max=1.0))
-
-
 def normalised_thresholds(thresholds, low, high):
     """Physical error thresholds (P,) -> the same errors in [-1, 1] units: 2 eps / (high - low)."""
     low, high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)

@@ -31,7 +31,7 @@ import torch
 from drake_pns.config import EnvConfig, VecEnvConfig, dump_config
 from drake_pns.envs.observation import OBS_DIM, OBS_SCALE
 from drake_pns.learning.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
-from drake_pns.learning.estimator import EstimatorEnsemble, exploration_reward, motion_bonus
+from drake_pns.learning.estimator import EstimatorEnsemble, exploration_reward
 from drake_pns.learning.networks import ExplorationPolicyNet
 from drake_pns.learning.ppo import PPOConfig, compute_gae, ppo_update
 from drake_pns.properties import property_set
@@ -56,10 +56,12 @@ class ExplorationConfig:
     """Reward per step while every property's error is under its threshold (value: ours)."""
     r_failure: float = -5.0
     """Reward of a step that violates the workspace or exploration box (ends the episode; ours)."""
-    r_motion: float = 0.5
-    """Shaping: + r_motion x min(object displacement per step / 1 cm, 1) (estimator.motion_bonus;
-    0 = none). Measured: without it the explorer stopped touching the object (estimation RMSE
-    stayed at the prior's 0.57 normalised units after 260 k steps)."""
+    r_slide: float = 0.5
+    """Shaping: + r_slide x the environment's free-slide signal per step (task_rules.free_slide:
+    min(object speed / 0.1 m/s, 1) while the object slides clear of the pusher, from the true
+    state; 0 = none). It replaced a bonus on the observed displacement, which the observation
+    noise (2.5 mm per axis and step) paid at rest: measured, the estimation RMSE stayed at the
+    prior's with it."""
     r_partial: float = 0.5
     """Shaping: + r_partial x the fraction of properties under their threshold, per step
     (exploration_reward's `partial`; 0 = the paper's reward only)."""
@@ -199,8 +201,7 @@ def train_exploration(config: ExplorationConfig, run_dir, thresholds, *, resume=
                 for k, v in (("obs", obs), ("targets", truth), ("actions", action), ("log_prob", log_prob),
                              ("values", value), ("mean", mean)):
                     buf[k].append(v)
-                prev_obs = obs
-                obs, _, dones, extras = env.step(action)
+                obs, slide, dones, extras = env.step(action)
                 with torch.no_grad():
                     est_pre_next = estimator.reset_state(est_post, dones)
                     est_next, est_post = estimator.step(obs, est_pre_next)
@@ -208,8 +209,8 @@ def train_exploration(config: ExplorationConfig, run_dir, thresholds, *, resume=
                 estimate = torch.where(dones[:, None], est_cur.mean, est_next.mean)
                 failed = extras["failure"]
                 reward = exploration_reward(estimate, stepped, thresholds, r_est, r_fail, failed, config.r_partial)
-                if config.r_motion:
-                    reward = reward + motion_bonus(prev_obs, obs, dones, config.r_motion)
+                if config.r_slide:
+                    reward = reward + config.r_slide * slide
                 buf["rewards"].append(reward)
                 buf["dones"].append(dones)
                 buf["time_outs"].append(extras["time_outs"])
