@@ -7,6 +7,7 @@ task_policy:
       task: striking
       randomize_initial_state: true
       object_xy_noise: 0.06
+      object_x_extra: 0.11
       object_yaw_range: 3.141592653589793
       pusher_xy_noise: 0.05
       goal_conditioned: false
@@ -14,6 +15,8 @@ task_policy:
       horizon_steps: 0
       closeness_bonus: 20.0
       progress_bonus: 0.0
+      dense_progress: 40.0
+      stall_truncate_steps: 36
       mode: task
       exploration_max_displacement: 0.06
     num_envs: 256
@@ -36,10 +39,10 @@ task_policy:
     schedule: adaptive
     final_fraction: 0.1
   rollout_steps: 16
-  total_env_steps: 4100000
+  total_env_steps: 5000000
   checkpoint_every: 10
   success_window: 10
-  eval_every: 100
+  eval_every: 50
   eval_episodes: 100
   eval_seed: 999331
   init_std: 1.0
@@ -65,6 +68,7 @@ exploration:
       task: striking
       randomize_initial_state: false
       object_xy_noise: 0.03
+      object_x_extra: 0.0
       object_yaw_range: 3.141592653589793
       pusher_xy_noise: 0.05
       goal_conditioned: false
@@ -72,6 +76,8 @@ exploration:
       horizon_steps: 60
       closeness_bonus: 0.0
       progress_bonus: 0.0
+      dense_progress: 0.0
+      stall_truncate_steps: 0
       mode: exploration
       exploration_max_displacement: 0.06
     num_envs: 128
@@ -97,13 +103,13 @@ exploration:
   total_env_steps: 600000
   r_estimation: 1.0
   r_failure: -5.0
-  r_motion: 0.5
+  r_slide: 0.5
   r_partial: 0.5
   estimator_kind: lstm
   ensemble_size: 5
   estimator_learning_rate: 0.001
-  estimator_epochs: 1
-  estimator_minibatch_envs: 64
+  estimator_epochs: 3
+  estimator_minibatch_envs: 32
   checkpoint_every: 5
   init_std: 0.5
   tensorboard: true
