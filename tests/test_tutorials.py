@@ -49,7 +49,7 @@ def test_tutorial_05_quick_runs_one_deployed_episode():
     assert "switched at t = " in out
     # --quick caps the episode at 2 s simulated; with the shipped checkpoints it may end earlier
     simulated = float(re.search(r"after (\d+\.\d+) s simulated", out).group(1))
-    assert 0.0 < simulated <= 2.0 + 1e-9 and re.search(r"real time\): (success|failure)", out)
+    assert 0.0 < simulated <= 2.0 + 1e-9 and re.search(r"real time\): (success|no success) \(ended by ", out)
 
 
 def test_restitution_figure(tmp_path):
