@@ -115,6 +115,7 @@ class ManipulationEnv(Env):
     def finish_step(self):
         pose = self.sim.object_pose()
         vel = self.sim.object_velocity()
+        speed = math.hypot(vel[0], vel[1])  # object speed in the plane [m/s]
         pusher = self.sim.pusher_xy()
         if self.config.mode == "exploration":
             outcome = task_rules.evaluate_exploration_step(
@@ -125,13 +126,12 @@ class ManipulationEnv(Env):
             obs = self.noise(self._rng, true_observation(pose, pusher))
             # The reward of an exploration step is the free-slide signal (0 on a failure); the
             # learner adds the estimation and failure rewards (training/exploration_stage.py).
-            slide = 0.0 if outcome.failure else task_rules.free_slide(
-                self.task, pose[:2], math.hypot(vel[0], vel[1]), pusher)
+            slide = 0.0 if outcome.failure else task_rules.free_slide(self.task, pose[:2], speed, pusher)
             return StepResult(obs, slide, outcome.terminated, truncated, False, outcome.failure)
         outcome = task_rules.evaluate_step(
-            self.task, self.target, pose[:2], math.hypot(vel[0], vel[1]), pusher, self.com_world(pose)
+            self.task, self.target, pose[:2], speed, pusher, self.com_world(pose)
         )
-        truncated = not outcome.terminated and (self.steps >= self.horizon_steps or self._stalled(vel))
+        truncated = not outcome.terminated and (self.steps >= self.horizon_steps or self._stalled(speed))
         success = outcome.success
         if truncated and task_rules.in_target(self.task, self.target, pose[:2]):
             success = True  # in the target at the horizon counts, moving or not (paper)
@@ -147,11 +147,12 @@ class ManipulationEnv(Env):
         obs = self.noise(self._rng, true_observation(pose, pusher))
         return StepResult(obs, reward, outcome.terminated, truncated, success, outcome.failure)
 
-    def _stalled(self, vel):
-        """EnvConfig.stall_truncate_steps: the object moved, then rested that many steps."""
+    def _stalled(self, speed):
+        """EnvConfig.stall_truncate_steps: the object moved, then rested (speed [m/s] under
+        REST_SPEED) that many steps."""
         if not self.config.stall_truncate_steps:
             return False
-        resting = math.hypot(vel[0], vel[1]) < task_rules.REST_SPEED
+        resting = speed < task_rules.REST_SPEED
         self._moved = self._moved or not resting
         self._rest_steps = self._rest_steps + 1 if (self._moved and resting) else 0
         return self._rest_steps >= self.config.stall_truncate_steps

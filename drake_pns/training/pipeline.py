@@ -44,7 +44,6 @@ from drake_pns.uncertainty import DEFAULT_Q
 STAGES = ("task_policy", "sensitivity", "exploration", "uncertainty_thresholds")
 
 
-
 @dataclass(frozen=True)
 class SensitivityConfig:
     levels: tuple = DEFAULT_LEVELS
@@ -255,8 +254,8 @@ def _stage_thresholds(cfg, run_dir, *, resume, log, workers, progress):
         "records": records_to_jsonable(records)})
     deploy = assemble_deploy(cfg, run_dir)
     env_steps = int(sum(r.steps for r in records))
-    log("uncertainty thresholds [normalised std]: " + ", ".join(
-        f"{n} {t:.3f}" if np.isfinite(t) else f"{n} none (task-insensitive)" for n, t in zip(pset.names, th.thresholds)) + f" ({int(success.sum())}/{len(records)} succeeded)")
+    shown = (f"{n} {t:.3f}" if np.isfinite(t) else f"{n} none (task-insensitive)" for n, t in zip(pset.names, th.thresholds))
+    log(f"uncertainty thresholds [normalised std]: {', '.join(shown)} ({int(success.sum())}/{len(records)} succeeded)")
     return {"env_steps": env_steps,
             "thresholds": {n: (float(t) if np.isfinite(t) else None) for n, t in zip(pset.names, th.thresholds)},
             "success_rate_forced_switch": float(success.mean()), "outputs": [str(deploy)]}
