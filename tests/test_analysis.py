@@ -201,3 +201,20 @@ def test_sensitivity_from_a_folder_and_several_tasks(tmp_path, script):
     assert mod.main([str(a), "--out", str(one)]) == 0 and is_png(one)
     assert mod.main([str(a), str(b / "sensitivity.json"), "--out", str(both)]) == 0 and is_png(both)
     assert mod.main([str(tmp_path / "nowhere"), "--out", str(tmp_path / "x.png")]) == 2
+
+
+def test_task_policy_failure_classes(script, capsys):
+    mod = script("task_policy_failures")
+    from drake_pns.layout import STRIKING as L
+
+    assert mod.classify(True, False, 20, (0.35, 0.0)) == "success"
+    assert mod.classify(False, True, 20, (0.9, 0.0)) == "failure"
+    assert mod.classify(False, False, L.horizon_steps, (0.1, 0.0)) == "stuck within reach"
+    assert mod.classify(False, False, 30, (0.40, 0.15)) == "off in y"
+    assert mod.classify(False, False, 30, (0.22, 0.0)) == "short"
+    assert mod.classify(False, False, 30, (0.50, 0.0)) == "long"
+    # two real episodes with the shipped policy: every episode gets exactly one class
+    shipped = ANALYSIS.parent / "models" / "checkpoints" / "striking" / "task_policy.pt"
+    assert mod.main([str(shipped), "--episodes", "2", "--seed", "3", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["episodes"] == 2 and sum(out["counts"].values()) == 2 and set(out["counts"]) == set(mod.CLASSES)
