@@ -73,6 +73,11 @@ class EnvConfig:
     exploration_max_displacement: float = 0.06
     """Exploration box: the object must stay within this distance per axis of its start [m]
     (the task policy is trained from starts perturbed by as much, TaskPolicyConfig)."""
+    exploration_max_forward: float = 0.0
+    """Exploration box in +x (towards the target) [m]; 0 = exploration_max_displacement (a
+    symmetric box). Striking uses 0.15: its task policy is trained from puck starts up to
+    0.17 m ahead (object_x_extra), and a poke that lets the puck slide freely, the motion that
+    shows dynamic friction, carries a low-friction puck 5-15 cm forward."""
 
     def __post_init__(self):
         if self.mode not in ("task", "exploration"):
@@ -81,6 +86,8 @@ class EnvConfig:
             raise ConfigError(
                 f"EnvConfig.exploration_max_displacement must be > 0, got {self.exploration_max_displacement}"
             )
+        if self.exploration_max_forward < 0:
+            raise ConfigError(f"EnvConfig.exploration_max_forward must be >= 0, got {self.exploration_max_forward}")
         if self.task not in ("striking", "edge_pushing", "cartpole"):
             raise ConfigError(
                 f"EnvConfig.task: unknown task {self.task!r}; use striking, edge_pushing or cartpole"
@@ -166,6 +173,10 @@ def _coerce(t, value, where):
         if not isinstance(value, str):
             raise ConfigError(f"{where}: expected a string, got {value!r}")
         return value
+    if t is tuple:  # YAML writes tuples as lists
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        return tuple(value)
     return value
 
 

@@ -55,7 +55,8 @@ class PolicyBundle:
     """Everything the one-shot evaluation and the deployed diagram run on.
 
     uncertainty_thresholds (P,) compare with the ensemble's std in normalised units
-    (``drake_pns.switching``); time_cap_s [s]."""
+    (``drake_pns.switching``); time_cap_s and min_exploration_time_s [s] (the switch rule's
+    cap and floor; the floor is absent from bundles written before it existed, read as 0)."""
 
     task: str
     task_policy: TaskPolicyNet
@@ -65,6 +66,7 @@ class PolicyBundle:
     time_cap_s: float = DEFAULT_TIME_CAP_S
     estimator_id: str = "untrained"
     folder: str = ""
+    min_exploration_time_s: float = 0.0
 
     @property
     def property_names(self):
@@ -106,7 +108,7 @@ def untrained_bundle(task, seed=0, thresholds=None, time_cap_s=DEFAULT_TIME_CAP_
     return PolicyBundle(task, task_policy, exploration, estimator, th, float(time_cap_s))
 
 
-def save_bundle_manifest(folder, task, time_cap_s):
+def save_bundle_manifest(folder, task, time_cap_s, min_exploration_time_s=0.0):
     """Write bundle.json for the files already in `folder` (estimator.pt must exist)."""
     from drake_pns.training.exploration_stage import load_estimator
 
@@ -114,6 +116,7 @@ def save_bundle_manifest(folder, task, time_cap_s):
     write_json_atomic(folder / "bundle.json", {
         "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "task": task,
         "property_names": list(property_set(task).names), "time_cap_s": float(time_cap_s),
+        "min_exploration_time_s": float(min_exploration_time_s),
         "files": FILES, "estimator_id": weights_id(load_estimator(folder / FILES["estimator"], task)),
     })
 
@@ -159,5 +162,6 @@ def load_bundle(folder, task):
         float(m["time_cap_s"]),
         est_id,
         str(folder),
+        float(m.get("min_exploration_time_s", 0.0)),
     )
 

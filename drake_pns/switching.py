@@ -2,8 +2,12 @@
 the one definition of the rule, used by evaluation and by the deployed switcher LeafSystem.
 numpy only.
 
-Rule: switch once EVERY property's uncertainty is strictly below its threshold, or once the
-exploration time reaches the cap. The switch latches: the task policy runs on the estimate held
+Rule: switch once EVERY property's uncertainty is strictly below its threshold (and, where a
+minimum exploration time is given, at least that long after the episode began), or once the
+exploration time reaches the cap. The minimum time is ours (0 = the paper's rule): measured on
+Striking, the ensemble's uncertainty drops as soon as the poke begins and no further once the
+puck slides, so the rule alone handed over a puck still moving, which the task policy was never
+trained on (docs/DESIGN.md). The switch latches: the task policy runs on the estimate held
 at the switch, and the robot never returns to exploration within an episode. A NaN uncertainty
 compares as "not below", so only the time cap can end exploration then.
 
@@ -33,41 +37,43 @@ def _cap(time_cap):
     return math.inf if time_cap is None else float(time_cap)
 
 
-def switch_mask(uncertainty, thresholds, t, time_cap):
+def switch_mask(uncertainty, thresholds, t, time_cap, min_time=0.0):
     """(N,) bool: the rule for N states. uncertainty (N, P), thresholds (P,), t (N,) [s]."""
     u, t = np.asarray(uncertainty, dtype=float), np.asarray(t, dtype=float)
     if u.ndim != 2 or t.shape != (u.shape[0],):
         raise ValueError(f"need uncertainty (N, P) and t (N,); got {u.shape}, {t.shape}")
-    return _all_below(u, thresholds) | (t >= _cap(time_cap))
+    return (_all_below(u, thresholds) & (t >= min_time)) | (t >= _cap(time_cap))
 
 
-def switch_reason(uncertainty, thresholds, t, time_cap):
+def switch_reason(uncertainty, thresholds, t, time_cap, min_time=0.0):
     """Why the rule fires for one state: "uncertainty", "time_cap" or None (keep exploring).
     When both hold, "uncertainty" wins: the estimate was good enough on its own."""
     if np.ndim(uncertainty) != 1:
         raise ValueError(f"uncertainty must be (P,), got shape {np.shape(uncertainty)}")
-    if _all_below(uncertainty, thresholds).item():
+    if t >= min_time and _all_below(uncertainty, thresholds).item():
         return BY_UNCERTAINTY
     if t >= _cap(time_cap):
         return BY_TIME_CAP
     return None
 
 
-def should_switch(uncertainty, thresholds, t, time_cap):
-    """True when the rule fires: uncertainty (P,), thresholds (P,), t and time_cap [s]
+def should_switch(uncertainty, thresholds, t, time_cap, min_time=0.0):
+    """True when the rule fires: uncertainty (P,), thresholds (P,), t, time_cap and min_time [s]
     (time_cap None: no cap)."""
-    return switch_reason(uncertainty, thresholds, t, time_cap) is not None
+    return switch_reason(uncertainty, thresholds, t, time_cap, min_time) is not None
 
 
 class Switcher:
     """One episode's mode: explore until the rule fires, then task with the latched estimate.
 
-    thresholds (P,) [uncertainty units]; time_cap [s] or None. Call reset() at every episode start.
+    thresholds (P,) [uncertainty units]; time_cap [s] or None; min_time [s]. Call reset() at every
+    episode start.
     """
 
-    def __init__(self, thresholds, time_cap):
+    def __init__(self, thresholds, time_cap, min_time=0.0):
         self.thresholds = np.asarray(thresholds, dtype=float).copy()
         self.time_cap = time_cap
+        self.min_time = float(min_time)
         self.reset()
 
     def reset(self):
@@ -84,7 +90,7 @@ class Switcher:
         self._last_t = t
         if self.mode == TASK:  # latched: later estimates do not matter
             return self.mode
-        reason = switch_reason(uncertainty, self.thresholds, t, self.time_cap)
+        reason = switch_reason(uncertainty, self.thresholds, t, self.time_cap, self.min_time)
         if reason is not None:
             self.mode, self.reason, self.switch_time = TASK, reason, float(t)
             self.estimate = np.array(estimate, dtype=float)  # a copy: the caller may reuse its buffer

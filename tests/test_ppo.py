@@ -1,3 +1,4 @@
+import pytest
 import torch
 
 from drake_pns.learning.ppo import PPOConfig, compute_gae, ppo_update
@@ -48,3 +49,23 @@ def test_ppo_update_moves_the_policy_towards_advantageous_actions():
     stats = ppo_update(evaluate, [mu, log_std], opt, batch, PPOConfig(minibatch_size=128, num_epochs=4))
     assert mu.item() > 0.02
     assert stats["kl"] >= 0.0 and 1e-5 <= stats["learning_rate"] <= 1e-2
+
+
+def test_value_loss_clipped_or_plain():
+    # Returns of 10 from an old value of 0: the clipped loss keeps the larger of the raw and the
+    # clipped error (the value may gain at most `clip` = 0.2 on the old one); the plain loss is
+    # the raw squared error. One minibatch, one epoch, a value head that is a free parameter.
+    S = 8
+    for clip_value_loss, expected in ((True, (10.0 - 0.2) ** 2), (False, (10.0 - 1.0) ** 2)):
+        v = torch.nn.Parameter(torch.ones(1))
+        batch = {"actions": torch.zeros(S, 1), "log_prob": torch.zeros(S), "values": torch.zeros(S),
+                 "returns": torch.full((S,), 10.0), "advantages": torch.arange(S, dtype=torch.float32),
+                 "mean": torch.zeros(S, 1), "std": torch.ones(S, 1)}
+
+        def evaluate(idx, v=v):
+            n = len(idx)
+            return torch.zeros(n), torch.zeros(n), v.expand(n), torch.zeros(n, 1), torch.ones(n, 1)
+
+        stats = ppo_update(evaluate, [v], torch.optim.SGD([v], lr=0.0), batch,
+                           PPOConfig(minibatch_size=S, num_epochs=1, clip_value_loss=clip_value_loss))
+        assert stats["value"] == pytest.approx(expected)

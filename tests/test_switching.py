@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from drake_pns import switching
 from drake_pns.switching import Switcher, should_switch, switch_mask
 
 TH = np.array([0.05, 0.02])
@@ -64,3 +65,16 @@ def test_switch_mask_agrees_with_should_switch():
     mask = switch_mask(u, TH, t, CAP)
     assert mask.shape == (200,) and 0 < mask.sum() < 200
     assert list(mask) == [should_switch(ui, TH, ti, CAP) for ui, ti in zip(u, t)]
+
+
+def test_minimum_exploration_time_delays_only_the_uncertainty_switch():
+    th, low = np.array([0.5, 0.5]), np.array([0.1, 0.1])
+    assert switching.switch_reason(low, th, 0.5, 2.5, min_time=1.0) is None  # certain, but too early
+    assert switching.switch_reason(low, th, 1.0, 2.5, min_time=1.0) == switching.BY_UNCERTAINTY
+    assert switching.switch_reason(np.array([0.9, 0.1]), th, 1.5, 2.5, min_time=1.0) is None
+    assert switching.switch_reason(np.array([0.9, 0.1]), th, 2.5, 2.5, min_time=1.0) == switching.BY_TIME_CAP
+    mask = switching.switch_mask(np.array([low, low]), th, np.array([0.9, 1.1]), 2.5, min_time=1.0)
+    assert mask.tolist() == [False, True]
+    sw = switching.Switcher(th, 2.5, min_time=1.0)
+    modes = [sw.update(k / 24, np.zeros(2), low) for k in range(30)]
+    assert modes.index(switching.TASK) == 24 and sw.switch_time == pytest.approx(1.0)

@@ -330,17 +330,18 @@ class SwitcherSystem(LeafSystem):
         - switch_time
 
     At step k (t_k = k dt since the episode began) in exploration mode, the rule
-    ``switching.switch_reason(uncertainty_k, thresholds, t_k, time_cap)`` decides; the step at
+    ``switching.switch_reason(uncertainty_k, thresholds, t_k, time_cap, min_time)`` decides; the step at
     which it fires is already a task step. ``latched_estimate`` (P,): the current estimate
     before the switch, the one latched at the switch after it; ``action`` (2,): the selected
     input (only that one is evaluated); ``mode`` (1,): 0 explore, 1 task; ``switch_time`` (1,)
     [s], NaN before the switch. Discrete state [k, mode, switch_time, reason code, latched (P)].
     """
 
-    def __init__(self, thresholds, time_cap_s, *, control_period=1.0 / CONTROL_HZ):
+    def __init__(self, thresholds, time_cap_s, *, control_period=1.0 / CONTROL_HZ, min_time_s=0.0):
         super().__init__()
         self.thresholds = np.asarray(thresholds, dtype=float).copy()
         self.time_cap_s = None if time_cap_s is None else float(time_cap_s)
+        self.min_time_s = float(min_time_s)
         self.control_period = float(control_period)
         p = self.thresholds.size
         self._est = self.DeclareVectorInputPort("estimate", p)
@@ -383,7 +384,8 @@ class SwitcherSystem(LeafSystem):
         if x[1] != MODE_TASK:
             estimate = self._est.Eval(context)
             reason = switching.switch_reason(
-                self._unc.Eval(context), self.thresholds, k * self.control_period, self.time_cap_s
+                self._unc.Eval(context), self.thresholds, k * self.control_period, self.time_cap_s,
+                self.min_time_s,
             )
             x[4:] = estimate
             if reason is not None:

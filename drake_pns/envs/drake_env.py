@@ -120,7 +120,7 @@ class ManipulationEnv(Env):
         if self.config.mode == "exploration":
             outcome = task_rules.evaluate_exploration_step(
                 self.task, self._start_xy, pose[:2], pusher, self.com_world(pose),
-                self.config.exploration_max_displacement,
+                self.config.exploration_max_displacement, self.config.exploration_max_forward,
             )
             truncated = not outcome.terminated and self.steps >= self.horizon_steps
             obs = self.noise(self._rng, true_observation(pose, pusher))

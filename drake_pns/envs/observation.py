@@ -11,13 +11,26 @@ import math
 
 import numpy as np
 
+from drake_pns import layout
+
 OBS_NAMES = ("object_x", "object_y", "object_yaw", "pusher_x", "pusher_y")
 OBS_DIM = len(OBS_NAMES)
 STEP_SIGMA = np.array([0.0025, 0.0025, 0.01, 0.0025, 0.0025])
 EPISODE_SIGMA = np.array([0.0025, 0.0025, 0.01, 0.0025, 0.0025])
 OBS_SCALE = (0.3, 0.3, 1.8, 0.3, 0.3)
-"""Rough scale of each observation entry [m, m, rad, m, m]: the networks divide by it (their
-Normalizer buffers), the one input normalisation of the task policy, explorer and estimator."""
+"""Rough scale of each observation entry [m, m, rad, m, m]: the task policy and the explorer
+divide by it (their Normalizer buffers)."""
+ESTIMATOR_OBS_SCALE = (0.05, 0.05, 1.8, 0.05, 0.05)
+"""The estimator's input normalisation [m, m, rad, m, m]: exploration keeps the object within
+centimetres of its start, and what shows a property is a slide of 1-10 cm; with the 0.3 m scale
+of OBS_SCALE the estimator learned measurably slower (docs/DESIGN.md). Saved with its weights."""
+
+
+def estimator_obs_mean(task):
+    """The estimator's input offset: the task's nominal start observation [m, m, rad, m, m]."""
+    L = layout.LAYOUTS[task]
+    return (float(L.object_start[0]), float(L.object_start[1]), 0.0,
+            float(L.pusher_start[0]), float(L.pusher_start[1]))
 
 
 def wrap_angle(a):

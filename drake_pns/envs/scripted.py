@@ -45,3 +45,52 @@ class ScriptedPolicy:
 
     def __call__(self, obs, goal, t):
         return scripted_action(self.task, obs, goal, t)
+
+
+# -- probes: the exploration stage's warm start (training/exploration_stage.py) ---------------
+PROBE_SPEED = 0.3
+"""Speed of the canonical probe [m/s] (the one the exploration policy is warm-started to imitate)."""
+PROBE_PUSH = 0.02
+"""How far the probe carries the object past first contact before it stops [m]."""
+
+
+class ProbePolicy:
+    """Open-loop pokes, one per episode, batched (numpy): from the episode's first observation
+    the pusher drives towards the object centre (direction rotated by `angle` [rad]) at `speed`
+    [m/s] until it has carried the object PROBE_PUSH past contact, then stops dead, so the
+    object slides free and decelerates by its dynamic friction alone. `speed` and `angle` are
+    per environment; `resample` draws new ones for the environments whose episode restarts."""
+
+    def __init__(self, task, num_envs, control_dt, speed_range=(PROBE_SPEED, PROBE_SPEED), angle_range=0.0):
+        L = layout.LAYOUTS[task]
+        self.max_speed = L.max_pusher_speed
+        half = layout.PUCK_RADIUS if task == "striking" else 0.5 * layout.BOX_SIZE[0]
+        self.reach = half + layout.PUSHER_RADIUS
+        self.dt = control_dt
+        self.speed_range, self.angle_range = tuple(speed_range), float(angle_range)
+        self.direction = np.zeros((num_envs, 2))
+        self.push_steps = np.zeros(num_envs, dtype=int)
+        self.speed = np.zeros(num_envs)
+        self.step_index = np.zeros(num_envs, dtype=int)
+
+    def resample(self, rng, obs, mask):
+        """Start a new probe in the environments `mask` (n,) bool from their first observation."""
+        idx = np.flatnonzero(mask)
+        if idx.size == 0:
+            return
+        to_obj = obs[idx, 0:2] - obs[idx, 3:5]
+        dist = np.linalg.norm(to_obj, axis=1)
+        base = np.arctan2(to_obj[:, 1], to_obj[:, 0])
+        ang = base + rng.uniform(-self.angle_range, self.angle_range, size=idx.size)
+        speed = rng.uniform(*self.speed_range, size=idx.size)
+        self.direction[idx] = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        self.speed[idx] = speed
+        self.push_steps[idx] = np.ceil(np.maximum(dist - self.reach + PROBE_PUSH, 0.0) / (speed * self.dt))
+        self.step_index[idx] = 0
+
+    def __call__(self):
+        """The normalised actions (n, 2) of the current step; advances each probe by one step."""
+        pushing = self.step_index < self.push_steps
+        v = np.where(pushing[:, None], self.speed[:, None] * self.direction, 0.0)
+        self.step_index += 1
+        return v / self.max_speed

@@ -36,6 +36,9 @@ class PPOConfig:
     clip: float = 0.2
     entropy_coef: float = 0.0
     value_coef: float = 1.0
+    clip_value_loss: bool = True
+    """rsl_rl's clipped value loss (the value may move by at most `clip` per update from the
+    rollout's); False = plain squared error."""
     max_grad_norm: float = 1.0
     desired_kl: float = 0.01
     """Adaptive schedule: after each epoch the rate is divided by 1.5 if the epoch's mean KL is
@@ -111,7 +114,10 @@ def ppo_update(evaluate, parameters, optimizer, batch, config: PPOConfig, genera
             surrogate = torch.max(-a * ratio, -a * ratio.clamp(1 - config.clip, 1 + config.clip)).mean()
             v_old, ret = batch["values"][idx], batch["returns"][idx]
             v_clipped = v_old + (value - v_old).clamp(-config.clip, config.clip)
-            value_loss = torch.max((value - ret) ** 2, (v_clipped - ret) ** 2).mean()
+            if config.clip_value_loss:
+                value_loss = torch.max((value - ret) ** 2, (v_clipped - ret) ** 2).mean()
+            else:
+                value_loss = ((value - ret) ** 2).mean()
             loss = surrogate + config.value_coef * value_loss - config.entropy_coef * entropy.mean()
             optimizer.zero_grad()
             loss.backward()

@@ -29,11 +29,12 @@ import numpy as np
 import torch
 
 from drake_pns.config import EnvConfig, VecEnvConfig, dump_config
-from drake_pns.envs.observation import OBS_DIM, OBS_SCALE
+from drake_pns.envs.observation import ESTIMATOR_OBS_SCALE, OBS_DIM, estimator_obs_mean, OBS_SCALE
 from drake_pns.learning.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 from drake_pns.learning.estimator import EstimatorEnsemble, exploration_reward
 from drake_pns.learning.networks import ExplorationPolicyNet
 from drake_pns.learning.ppo import PPOConfig, compute_gae, ppo_update
+from drake_pns import layout
 from drake_pns.properties import property_set
 from drake_pns.training.logs import StageLog, prepare_run_dir
 
@@ -77,6 +78,30 @@ class ExplorationConfig:
     checkpoint_every: int = 5
     init_std: float = 0.5
     """Initial action std: at 1.0 random pushes ended 99 % of the first episodes by a violation."""
+    warm_start_episodes: int = 0
+    """Warm start (ours; 0 = off, the paper's cold start): before PPO, this many scripted probe
+    episodes (envs/scripted.ProbePolicy: one poke at a speed drawn from `probe_speed_range`,
+    direction within +-`probe_angle_range` of the object centre, then the pusher stops dead and
+    the object slides free) train the estimator for `warm_start_epochs`
+    passes of the NLL, and the explorer's actor imitates the canonical probe (PROBE_SPEED,
+    straight at the centre) for `warm_start_imitation_steps` steps. Measured: from a cold start
+    the explorer learned to keep still and the estimator never left its prior (docs/DESIGN.md)."""
+    critic_warmup_updates: int = 0
+    """PPO updates at the start (after a warm start) that train only the critic, the actor
+    frozen: the warm-started actor meets a fresh critic whose advantages are noise (measured:
+    without it, 49 updates turned the imitated 0.3 m/s poke into a 0.04-0.14 m/s creep)."""
+    reward_scale: float = 1.0
+    """PPO learns from reward x reward_scale (as TaskPolicyConfig.reward_scale); logs show the
+    unscaled reward."""
+    warm_start_epochs: int = 10
+    warm_start_imitation_steps: int = 300
+    probe_speed_range: tuple = (0.3, 0.3)
+    """[m/s]. Measured: probes at speeds U[0.15, 0.4] m/s and +-0.15 rad left the estimator at a
+    dynamic-friction RMSE of 0.50 (2048 episodes, 10 passes); the canonical speed alone, the
+    probe the explorer imitates and deploys, 0.31 (384 episodes, 12 passes): the slide
+    distance then maps to the friction alone."""
+    probe_angle_range: float = 0.05
+    """[rad]"""
     tensorboard: bool = True
     error_from_step: int = 24
     """Per-property RMSE is logged over episode steps >= this (1 s), when exploration had time."""
@@ -88,6 +113,10 @@ class _State:
     env_steps: int = 0
     wall_s: float = 0.0
     history: list = field(default_factory=list)
+    warm_start_env_steps: int = 0
+    """Env steps of the warm start's probe episodes (0 = none or not yet done)."""
+    warm_start: dict = field(default_factory=dict)
+    """The warm start's measurements (estimator NLL, held-out RMSE, imitation MSE)."""
 
 
 def make_exploration_policy(task, init_std=1.0):
@@ -98,7 +127,8 @@ def make_exploration_policy(task, init_std=1.0):
 def make_estimator(task, kind="lstm", size=5, seed=0):
     pset = property_set(task)
     return EstimatorEnsemble.build(kind=kind, size=size, seed=seed, obs_dim=OBS_DIM, num_props=pset.dim,
-                                   obs_mean=torch.zeros(OBS_DIM), obs_std=torch.tensor(OBS_SCALE))
+                                   obs_mean=torch.tensor(estimator_obs_mean(task)),
+                                   obs_std=torch.tensor(ESTIMATOR_OBS_SCALE))
 
 
 def _member_kwargs(hparams):
@@ -177,6 +207,16 @@ def train_exploration(config: ExplorationConfig, run_dir, thresholds, *, resume=
     N, T = vec_cfg.num_envs, config.rollout_steps
     r_est, r_fail = config.r_estimation, config.r_failure
     with VecEnv(vec_cfg) as env, StageLog(run_dir, config.tensorboard) as logger:
+        if config.warm_start_episodes and not state.warm_start_env_steps:
+            t_ws = time.perf_counter()
+            state.warm_start = _warm_start(env, policy, estimator, opt_est, config, pset, log)
+            state.warm_start_env_steps = state.warm_start.pop("env_steps")
+            state.wall_s += time.perf_counter() - t_ws
+            logger.write({"update": 0, "env_steps": 0, "wall_s": round(state.wall_s, 1), "warm_start": state.warm_start}, 0)
+            _save(run_dir, policy, estimator, opt_pi, opt_est, state, task, config, thresholds.tolist())
+            # the warm-started pair before any PPO update, for comparison (docs/DESIGN.md)
+            _save(run_dir / "warm_start", policy, estimator, opt_pi, opt_est, state, task, config,
+                  thresholds.tolist())
         obs, extras = env.reset()
         hidden = policy.initial_hidden(N)
         est_pre = estimator.initial_state(N)  # estimator state before `obs` was fed
@@ -228,7 +268,7 @@ def train_exploration(config: ExplorationConfig, run_dir, thresholds, *, resume=
             with torch.no_grad():
                 last_value = policy.value(obs, hidden)
             data = {k: torch.stack(v) for k, v in buf.items()}  # (T, N, ...)
-            adv, ret = compute_gae(data["rewards"], data["values"], data["dones"], data["time_outs"], last_value,
+            adv, ret = compute_gae(data["rewards"] * config.reward_scale, data["values"], data["dones"], data["time_outs"], last_value,
                                    config.ppo.gamma, config.ppo.lam)
             rollout_s = time.perf_counter() - t0
             # PPO over whole environment columns: batch tensors are env-major (N, T, ...).
@@ -237,8 +277,12 @@ def train_exploration(config: ExplorationConfig, run_dir, thresholds, *, resume=
                      "values": data["values"].T, "returns": ret.T, "advantages": adv.T,
                      "mean": data["mean"].transpose(0, 1), "std": std_old.transpose(0, 1)}
 
-            def evaluate(idx, data=data, h0=h0):
+            freeze_actor = state.update < config.critic_warmup_updates
+
+            def evaluate(idx, data=data, h0=h0, freeze_actor=freeze_actor):
                 m, s, v = policy(data["obs"][:, idx], data["dones"][:, idx], _index_hidden(h0, idx))
+                if freeze_actor:  # no gradient reaches the actor or the action std
+                    m, s = m.detach(), s.detach()
                 d = torch.distributions.Normal(m, s)
                 a = data["actions"][:, idx]
                 return (d.log_prob(a).sum(-1).T, d.entropy().sum(-1).T, v.T, m.transpose(0, 1),
@@ -262,7 +306,101 @@ def train_exploration(config: ExplorationConfig, run_dir, thresholds, *, resume=
                 progress(state.env_steps, config.total_env_steps, entry)
             if state.update % config.checkpoint_every == 0 or state.env_steps >= config.total_env_steps:
                 _save(run_dir, policy, estimator, opt_pi, opt_est, state, task, config, thresholds.tolist())
-    return {"env_steps": state.env_steps, "wall_s": state.wall_s, "updates": state.update}
+    return {"env_steps": state.env_steps + state.warm_start_env_steps, "ppo_env_steps": state.env_steps,
+            "warm_start_env_steps": state.warm_start_env_steps, "warm_start": state.warm_start,
+            "wall_s": state.wall_s, "updates": state.update}
+
+
+def _warm_start(env, policy, estimator, opt_est, config, pset, log):
+    """ExplorationConfig.warm_start_episodes: probe episodes train the estimator, the canonical
+    probe is imitated by the actor. One held-out chunk of probe episodes measures the estimator.
+    Returns the measurements and the env steps used."""
+    from drake_pns.envs.scripted import ProbePolicy
+
+    N, T = env.num_envs, EXPLORATION_STEPS
+    rng = np.random.default_rng(np.random.SeedSequence([config.vec.seed, 4242]))
+    dt = 1.0 / layout.LAYOUTS[pset.task].control_hz
+    probe = ProbePolicy(pset.task, N, dt, config.probe_speed_range, config.probe_angle_range)
+    n_chunks = max(1, -(-config.warm_start_episodes // N))
+    log(f"warm start: {n_chunks * N} probe episodes of {T} steps, then {config.warm_start_epochs} estimator epochs")
+    chunks = [collect_probe_rollouts(env, probe, rng, T, pset) for _ in range(n_chunks)]
+    held_out = collect_probe_rollouts(env, probe, rng, T, pset)
+    canonical = collect_probe_rollouts(env, ProbePolicy(pset.task, N, dt), rng, T, pset)
+    prior = estimation_rmse(estimator, held_out, config.error_from_step)
+    nll = pretrain_estimator(estimator, opt_est, chunks, config.warm_start_epochs, config.estimator_minibatch_envs,
+                             log=log)
+    rmse = estimation_rmse(estimator, held_out, config.error_from_step)
+    mse = imitate_probe(policy, canonical, config.warm_start_imitation_steps)
+    log("warm start: held-out RMSE (normalised) " + ", ".join(
+        f"{n} {a:.3f} -> {b:.3f}" for n, a, b in zip(pset.names, prior.tolist(), rmse.tolist()))
+        + f"; imitation MSE {mse:.2e}")
+    return {"env_steps": (n_chunks + 2) * N * T, "episodes": n_chunks * N, "estimator_nll": nll,
+            "imitation_mse": mse,
+            "rmse_prior": {n: round(float(v), 4) for n, v in zip(pset.names, prior)},
+            "rmse_after": {n: round(float(v), 4) for n, v in zip(pset.names, rmse)}}
+
+
+def collect_probe_rollouts(env, probe, rng, steps, pset):
+    """Reset every environment and run the probe policy for `steps` steps (episodes restart
+    automatically, each with a new probe). Returns (T, N, ...) tensors: obs, dones, targets
+    (normalised properties of the episode each observation belongs to), actions."""
+    obs, extras = env.reset()
+    probe.resample(rng, obs.numpy(), np.ones(env.num_envs, dtype=bool))
+    out = {k: [] for k in ("obs", "dones", "targets", "actions")}
+    for _ in range(steps):
+        action = torch.as_tensor(probe(), dtype=torch.float32)
+        out["obs"].append(obs)
+        out["targets"].append(torch.as_tensor(pset.normalize(extras["properties"].numpy()), dtype=torch.float32))
+        out["actions"].append(action)
+        obs, _, dones, extras = env.step(action)
+        out["dones"].append(dones)
+        probe.resample(rng, obs.numpy(), dones.numpy())
+    return {k: torch.stack(v) for k, v in out.items()}
+
+
+def pretrain_estimator(estimator, optimizer, chunks, epochs, minibatch_envs, log=print):
+    """`epochs` passes of the ensemble NLL over probe rollouts (a list of collect_probe_rollouts
+    results, each starting from fresh episodes). Returns the mean NLL per member of the last pass."""
+    last = float("nan")
+    for epoch in range(epochs):
+        total, count = 0.0, 0
+        for c in torch.randperm(len(chunks)).tolist():
+            data = chunks[c]
+            for idx in torch.randperm(data["obs"].shape[1]).split(minibatch_envs):
+                loss = estimator.loss(data["obs"][:, idx], data["dones"][:, idx], data["targets"][:, idx])
+                optimizer.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(estimator.parameters(), 1.0)
+                optimizer.step()
+                total += loss.item() / len(estimator.members)
+                count += 1
+        last = total / max(count, 1)
+        log(f"  estimator warm start: epoch {epoch + 1}/{epochs}, NLL {last:.3f}")
+    return last
+
+
+def imitate_probe(policy, data, steps, learning_rate=1e-3):
+    """Behaviour cloning of the actor's mean on probe rollouts (MSE to the probe's actions);
+    returns the final MSE. The critic and the action std are left alone."""
+    params = [p for n, p in policy.named_parameters() if n.startswith("actor.") or n.startswith("obs_norm.")]
+    opt = torch.optim.Adam(params, lr=learning_rate)
+    hidden = policy.initial_hidden(data["obs"].shape[1])
+    loss = torch.tensor(float("nan"))
+    for _ in range(steps):
+        mean, _, _ = policy(data["obs"], data["dones"], hidden)
+        loss = ((mean - data["actions"]) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return loss.item()
+
+
+def estimation_rmse(estimator, data, from_step):
+    """Per-property RMSE (normalised units) over steps >= from_step of fresh-start probe rollouts."""
+    with torch.no_grad():
+        est = estimator.forward_sequence(data["obs"], data["dones"])
+    err = (est.mean - data["targets"])[from_step:]
+    return err.pow(2).mean(dim=(0, 1)).sqrt()
 
 
 def _train_estimator(estimator, optimizer, data, state0, config):

@@ -64,6 +64,17 @@ class ThresholdConfig:
     """Percentile [%] of the uncertainty at the switch over successful trials."""
     min_switch_step: int = 0
     """Forced switch steps are drawn uniformly from [min_switch_step, time cap]."""
+    min_exploration_time_s: float = 0.0
+    """The deployed switch rule's floor [s] (drake_pns.switching; 0 = the paper's rule), written
+    to the deploy folder's bundle.json. Striking uses 1.0 s: in this stage's forced-switch trials
+    of the warm-started explorer (seed 4242, not the evaluation seed), success was 0.36 / 0.46 /
+    0.50 / 0.51 for switches in [0, 0.2) / [0.2, 0.4) / [0.4, 0.6) / [0.6, 1.0) s and 0.68 / 0.61
+    in [1.0, 1.5) / [1.5, 2.5] s, while the uncertainty rule alone switched at 0.38 s, with the
+    puck still carried or sliding (docs/DESIGN.md)."""
+
+    def __post_init__(self):
+        if self.min_exploration_time_s < 0:
+            raise ConfigError(f"ThresholdConfig.min_exploration_time_s must be >= 0, got {self.min_exploration_time_s}")
 
 
 @dataclass(frozen=True)
@@ -89,8 +100,20 @@ class PipelineConfig:
         (40 x metres gained towards the target) instead of the closeness bonus: with the
         closeness bonus its task policy learned to stand still (0 % success at 0.8 M steps).
         It keeps the settings of its shipped run (nominal-centred starts, no stall truncation,
-        no dense term, evaluation every 100 updates)."""
+        no dense term, evaluation every 100 updates). Striking's exploration stage is warm-started
+        with scripted probes (ExplorationConfig.warm_start_episodes; the explorer then starts from
+        the imitated probe with action std 0.05 and 400 k PPO steps, the first 10 updates
+        training only the critic) and its exploration box
+        reaches 0.15 m ahead of the start (EnvConfig.exploration_max_forward)."""
         cfg = cls(task=task)
+        if task == "striking":
+            ex = cfg.exploration
+            env = replace(ex.vec.env, exploration_max_forward=0.15)
+            cfg = replace(cfg, exploration=replace(
+                ex, vec=replace(ex.vec, env=env), warm_start_episodes=1024, init_std=0.05, total_env_steps=400_000,
+                critic_warmup_updates=10, reward_scale=0.1,
+                ppo=replace(ex.ppo, clip_value_loss=False, desired_kl=0.005, max_learning_rate=3e-4)),
+                thresholds=replace(cfg.thresholds, min_exploration_time_s=1.0))
         if task == "edge_pushing":
             tp = cfg.task_policy
             env = replace(tp.vec.env, closeness_bonus=0.0, progress_bonus=40.0, dense_progress=0.0,
@@ -214,6 +237,8 @@ def _stage_exploration(cfg, run_dir, *, resume, log, workers, progress):
     summary = train_exploration(ex, out, sens.thresholds, resume=resume, log=log,
                                 progress=progress)
     return {"env_steps": int(summary["env_steps"]), "wall_s": summary["wall_s"],
+            "ppo_env_steps": int(summary["ppo_env_steps"]), "warm_start_env_steps": int(summary["warm_start_env_steps"]),
+            "warm_start": summary["warm_start"],
             "outputs": [str(out / "exploration_policy.pt"), str(out / "estimator.pt")]}
 
 
@@ -279,7 +304,7 @@ def assemble_deploy(cfg, run_dir):
             shutil.copyfile(src, deploy / FILES[key])
     shutil.copyfile(run_dir / "sensitivity" / "sensitivity.png", deploy / "sensitivity.png")
     dump_config(cfg, deploy / "config.yaml")
-    save_bundle_manifest(deploy, cfg.task, cfg.time_cap_s)
+    save_bundle_manifest(deploy, cfg.task, cfg.time_cap_s, cfg.thresholds.min_exploration_time_s)
     return deploy
 
 

@@ -1,0 +1,141 @@
+"""The exploration stage's warm start: the forward exploration box, the scripted probe (what it
+does to the puck, measured in the training scene), estimator pre-training and imitation, and that
+a resumed stage does not redo it."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from drake_pns.config import EnvConfig, VecEnvConfig, dump_config, load_config
+from drake_pns.envs import task_rules
+from drake_pns.envs.scripted import PROBE_PUSH, ProbePolicy
+from drake_pns.learning.ppo import PPOConfig
+from drake_pns.properties import property_set
+from drake_pns.training.exploration_stage import (
+    ExplorationConfig,
+    imitate_probe,
+    make_exploration_policy,
+    train_exploration,
+)
+
+STRIKING = property_set("striking")
+
+
+def test_exploration_box_forward_allowance():
+    def failed(dx, dy=0.0, forward=0.0):
+        out = task_rules.evaluate_exploration_step("striking", (0.0, 0.0), (dx, dy), (-0.12, 0.0), (dx, dy), 0.06,
+                                                   forward)
+        return out.failure
+
+    assert not failed(0.05) and failed(0.07) and failed(-0.07)  # symmetric box by default
+    assert not failed(0.14, forward=0.15) and failed(0.16, forward=0.15)
+    assert failed(-0.07, forward=0.15) and failed(0.1, 0.07, forward=0.15)  # backwards and sideways unchanged
+
+
+def _probe_episode(mu_d, speed=0.3):
+    from drake_pns.envs.drake_env import ManipulationEnv
+
+    env = ManipulationEnv(EnvConfig(task="striking", mode="exploration", horizon_steps=60, observation_noise=False,
+                                    exploration_max_forward=0.15))
+    props = STRIKING.nominal().copy()
+    props[STRIKING.index("dynamic_friction")] = mu_d
+    props[STRIKING.index("static_friction")] = mu_d
+    obs = env.reset(np.random.default_rng(0), properties=props)
+    probe = ProbePolicy("striking", 1, env.control_dt, (speed, speed))
+    probe.resample(np.random.default_rng(1), obs[None], np.array([True]))
+    actions, xs = [], []
+    for _ in range(60):
+        a = probe()[0]
+        r = env.step(a)
+        actions.append(a)
+        xs.append(r.obs[0])
+        assert not r.failure
+    return np.array(actions), np.array(xs), probe.push_steps[0]
+
+
+def test_probe_pushes_stops_and_the_puck_slides_by_its_dynamic_friction():
+    actions, x_low, steps = _probe_episode(0.08)
+    speed = np.linalg.norm(actions, axis=1) * 1.2  # Striking's max pusher speed [m/s]
+    gap = 0.12 - 0.04 - 0.015  # nominal centre distance minus the radii [m]
+    assert steps == int(np.ceil((gap + PROBE_PUSH) / (0.3 / 24)))
+    assert np.allclose(speed[:steps], 0.3) and np.all(speed[steps:] == 0.0)
+    assert np.allclose(actions[:steps, 1], 0.0, atol=1e-9)  # straight at the centre
+    _, x_high, _ = _probe_episode(0.28)
+    # the puck is at rest at the end, further for the lower friction; slide after the pusher
+    # stopped ~ v^2 / (2 mu g): 5.7 cm at mu 0.08, 1.6 cm at 0.28 (plus the 2 cm carried)
+    assert abs(x_low[-1] - x_low[-5]) < 1e-3 and abs(x_high[-1] - x_high[-5]) < 1e-3
+    assert x_low[-1] - x_high[-1] > 0.02
+    assert 0.02 < x_high[-1] < x_low[-1] < 0.15
+
+
+def test_imitation_fits_the_probe_actions():
+    torch.manual_seed(0)
+    T, N = 20, 6
+    actions = torch.zeros(T, N, 2)
+    actions[:8, :, 0] = 0.25
+    data = {"obs": torch.randn(T, N, 5) * 0.01, "dones": torch.zeros(T, N, dtype=torch.bool), "actions": actions}
+    policy = make_exploration_policy("striking", 0.2)
+    with torch.no_grad():
+        before = float(((policy(data["obs"], data["dones"], policy.initial_hidden(N))[0] - actions) ** 2).mean())
+    std_before = policy.log_std.detach().clone()
+    after = imitate_probe(policy, data, 150)
+    assert after < 0.1 * before
+    assert torch.equal(policy.log_std.detach(), std_before)  # the action std is left alone
+
+
+def test_warm_start_runs_once_and_is_reported(tmp_path):
+    cfg = ExplorationConfig(
+        vec=VecEnvConfig(env=EnvConfig(mode="exploration", horizon_steps=12, exploration_max_forward=0.15), num_envs=8,
+                         num_workers=1),
+        ppo=PPOConfig(minibatch_size=4, num_epochs=1), rollout_steps=8, total_env_steps=64, ensemble_size=2,
+        estimator_minibatch_envs=4, checkpoint_every=1, tensorboard=False, warm_start_episodes=10,
+        warm_start_epochs=2, warm_start_imitation_steps=3,
+    )
+    logs = []
+    out = train_exploration(cfg, tmp_path, [0.3] * 6, log=logs.append)
+    # 10 episodes round up to 2 chunks of 8 environments, + a held-out and a canonical chunk, 60 steps each
+    assert out["warm_start_env_steps"] == 4 * 8 * 60 and out["ppo_env_steps"] == 64
+    assert out["env_steps"] == 64 + 4 * 8 * 60
+    ws = out["warm_start"]
+    assert ws["episodes"] == 16 and set(ws["rmse_after"]) == set(STRIKING.names) and np.isfinite(ws["estimator_nll"])
+    assert sum("estimator warm start: epoch" in m for m in logs) == 2
+    first = json.loads((tmp_path / "log.jsonl").read_text().splitlines()[0])
+    assert first["update"] == 0 and first["warm_start"]["episodes"] == 16
+    logs.clear()
+    again = train_exploration(replace(cfg, total_env_steps=128), tmp_path, [0.3] * 6, resume=True, log=logs.append)
+    assert not any("warm start" in m for m in logs)
+    assert again["warm_start_env_steps"] == out["warm_start_env_steps"] and again["ppo_env_steps"] == 128
+
+
+def test_tuple_fields_survive_yaml(tmp_path):
+    cfg = ExplorationConfig(probe_speed_range=(0.2, 0.35))
+    dump_config(cfg, tmp_path / "c.yaml")
+    back = load_config(ExplorationConfig, tmp_path / "c.yaml")
+    assert back == cfg and back.probe_speed_range == (0.2, 0.35)
+    from drake_pns.config import ConfigError
+
+    with pytest.raises(ConfigError, match="expected a list"):
+        load_config(ExplorationConfig, text="probe_speed_range: 0.3\n")
+
+
+def test_critic_warmup_leaves_the_actor_alone(tmp_path):
+    cfg = ExplorationConfig(
+        vec=VecEnvConfig(env=EnvConfig(mode="exploration", horizon_steps=12), num_envs=8, num_workers=1),
+        ppo=PPOConfig(minibatch_size=4, num_epochs=2, clip_value_loss=False), rollout_steps=8, total_env_steps=128,
+        ensemble_size=2, estimator_minibatch_envs=4, checkpoint_every=1, tensorboard=False,
+        critic_warmup_updates=2, reward_scale=0.1,
+    )  # 64 env steps per update
+    train_exploration(cfg, tmp_path / "a", [0.3] * 6, log=lambda m: None)
+    torch.manual_seed(cfg.vec.seed)
+    fresh = make_exploration_policy("striking", cfg.init_std)  # the stage's initial weights
+    after = torch.load(tmp_path / "a" / "exploration_policy.pt", weights_only=True)["state_dict"]["policy"]
+    for name, value in fresh.state_dict().items():
+        if name.startswith("actor.") or name == "log_std":
+            assert torch.equal(after[name], value), name  # 2 warm-up updates: actor untouched
+    assert any(not torch.equal(after[n], v) for n, v in fresh.state_dict().items() if n.startswith("critic."))
+    train_exploration(replace(cfg, total_env_steps=256), tmp_path / "a", [0.3] * 6, resume=True, log=lambda m: None)
+    later = torch.load(tmp_path / "a" / "exploration_policy.pt", weights_only=True)["state_dict"]["policy"]
+    assert any(not torch.equal(later[n], v) for n, v in fresh.state_dict().items() if n.startswith("actor."))
