@@ -19,6 +19,7 @@ task_policy:
       stall_truncate_steps: 36
       mode: task
       exploration_max_displacement: 0.06
+      exploration_max_forward: 0.0
     num_envs: 256
     num_workers: 0
     seed: 0
@@ -32,6 +33,7 @@ task_policy:
     clip: 0.2
     entropy_coef: 0.0
     value_coef: 1.0
+    clip_value_loss: true
     max_grad_norm: 1.0
     desired_kl: 0.01
     min_learning_rate: 5.0e-05
@@ -80,6 +82,7 @@ exploration:
       stall_truncate_steps: 0
       mode: exploration
       exploration_max_displacement: 0.06
+      exploration_max_forward: 0.15
     num_envs: 128
     num_workers: 0
     seed: 1
@@ -93,14 +96,15 @@ exploration:
     clip: 0.2
     entropy_coef: 0.0
     value_coef: 1.0
+    clip_value_loss: false
     max_grad_norm: 1.0
-    desired_kl: 0.01
+    desired_kl: 0.005
     min_learning_rate: 5.0e-05
-    max_learning_rate: 0.001
+    max_learning_rate: 0.0003
     schedule: adaptive
     final_fraction: 0.1
   rollout_steps: 64
-  total_env_steps: 600000
+  total_env_steps: 400000
   r_estimation: 1.0
   r_failure: -5.0
   r_slide: 0.5
@@ -111,7 +115,16 @@ exploration:
   estimator_epochs: 3
   estimator_minibatch_envs: 32
   checkpoint_every: 5
-  init_std: 0.5
+  init_std: 0.05
+  warm_start_episodes: 1024
+  critic_warmup_updates: 10
+  reward_scale: 0.1
+  warm_start_epochs: 10
+  warm_start_imitation_steps: 300
+  probe_speed_range:
+  - 0.3
+  - 0.3
+  probe_angle_range: 0.05
   tensorboard: true
   error_from_step: 24
 thresholds:
@@ -119,3 +132,4 @@ thresholds:
   seed: 4242
   q: 90.0
   min_switch_step: 0
+  min_exploration_time_s: 1.0
