@@ -37,7 +37,7 @@ def classify(success, failure, steps, final_xy, task="striking"):
         return "failure"
     if steps >= L.horizon_steps:
         return "stuck within reach"
-    dx, dy = final_xy[0] - L.target_center[0], final_xy[1] - L.target_center[1]
+    dx = final_xy[0] - L.target_center[0]
     if abs(dx) <= L.target_half_size:
         return "off in y"
     return "short" if dx < 0 else "long"

@@ -77,7 +77,8 @@ def one_shot_episode(env, bundle, rng, *, properties=None, switch_step=None, rec
     hidden = bundle.exploration_policy.initial_hidden(1)
     est_state = bundle.estimator.initial_state(1)
     if switch_step is None:
-        switcher = switching.Switcher(bundle.uncertainty_thresholds, bundle.time_cap_s, bundle.min_exploration_time_s)
+        switcher = switching.Switcher(bundle.uncertainty_thresholds, bundle.time_cap_s,
+                                      bundle.min_exploration_time_s)
     else:  # forced: thresholds no uncertainty is under, and the cap at the forced step
         switcher = switching.Switcher(np.full(pset.dim, -np.inf), min(switch_step, cap_steps) * dt)
     trace = {"t": [], "estimate": [], "std": []} if record_trace else None

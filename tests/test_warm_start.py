@@ -61,8 +61,12 @@ def test_probe_pushes_stops_and_the_puck_slides_by_its_dynamic_friction():
     speed = np.linalg.norm(actions, axis=1) * 1.2  # Striking's max pusher speed [m/s]
     gap = 0.12 - 0.04 - 0.015  # nominal centre distance minus the radii [m]
     assert steps == int(np.ceil((gap + PROBE_PUSH) / (0.3 / 24)))
-    assert np.allclose(speed[:steps], 0.3) and np.all(speed[steps:] == 0.0)
+    assert np.allclose(speed[:steps], 0.3) and np.all(speed[steps:steps + 2] == 0.0)
     assert np.allclose(actions[:steps, 1], 0.0, atol=1e-9)  # straight at the centre
+    # then back at 0.2 m/s to the start: as many metres back as were driven forward
+    back = np.flatnonzero(actions[:, 0] < 0)
+    assert back[0] == steps + 2 and np.allclose(speed[back], 0.2) and np.all(speed[back[-1] + 1:] == 0.0)
+    assert len(back) * 0.2 == pytest.approx(steps * 0.3, abs=0.2 / 2 + 1e-9)
     _, x_high, _ = _probe_episode(0.28)
     # the puck is at rest at the end, further for the lower friction; slide after the pusher
     # stopped ~ v^2 / (2 mu g): 5.7 cm at mu 0.08, 1.6 cm at 0.28 (plus the 2 cm carried)
@@ -92,7 +96,7 @@ def test_warm_start_runs_once_and_is_reported(tmp_path):
                          num_workers=1),
         ppo=PPOConfig(minibatch_size=4, num_epochs=1), rollout_steps=8, total_env_steps=64, ensemble_size=2,
         estimator_minibatch_envs=4, checkpoint_every=1, tensorboard=False, warm_start_episodes=10,
-        warm_start_epochs=2, warm_start_imitation_steps=3,
+        warm_start_epochs=2, warm_start_imitation_steps=3, probe_replay_chunks=1,
     )
     logs = []
     out = train_exploration(cfg, tmp_path, [0.3] * 6, log=logs.append)
@@ -108,6 +112,14 @@ def test_warm_start_runs_once_and_is_reported(tmp_path):
     again = train_exploration(replace(cfg, total_env_steps=128), tmp_path, [0.3] * 6, resume=True, log=logs.append)
     assert not any("warm start" in m for m in logs)
     assert again["warm_start_env_steps"] == out["warm_start_env_steps"] and again["ppo_env_steps"] == 128
+    # the replayed probe episodes are kept for resume; without them a resume says which file is missing
+    probes = torch.load(tmp_path / "warm_start" / "probe_episodes.pt", weights_only=True)
+    assert len(probes) == 2 and probes[0]["obs"].shape == (60, 8, 5)
+    (tmp_path / "warm_start" / "probe_episodes.pt").unlink()
+    from drake_pns.learning.checkpoints import CheckpointError
+
+    with pytest.raises(CheckpointError, match="probe_episodes.pt: missing"):
+        train_exploration(replace(cfg, total_env_steps=192), tmp_path, [0.3] * 6, resume=True, log=logs.append)
 
 
 def test_tuple_fields_survive_yaml(tmp_path):

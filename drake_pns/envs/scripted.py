@@ -52,14 +52,22 @@ PROBE_SPEED = 0.3
 """Speed of the canonical probe [m/s] (the one the exploration policy is warm-started to imitate)."""
 PROBE_PUSH = 0.02
 """How far the probe carries the object past first contact before it stops [m]."""
+PROBE_PAUSE_STEPS = 2
+"""Control steps the pusher stays still after the poke before it retreats."""
+PROBE_RETREAT_SPEED = 0.2
+"""Speed of the retreat to the pusher's start [m/s]: the task policy was trained from the pusher
+well behind the object (measured: an explorer that stayed at the puck after its poke halved the
+one-shot success of one that backed off, 0.48 vs 0.64)."""
 
 
 class ProbePolicy:
     """Open-loop pokes, one per episode, batched (numpy): from the episode's first observation
     the pusher drives towards the object centre (direction rotated by `angle` [rad]) at `speed`
     [m/s] until it has carried the object PROBE_PUSH past contact, then stops dead, so the
-    object slides free and decelerates by its dynamic friction alone. `speed` and `angle` are
-    per environment; `resample` draws new ones for the environments whose episode restarts."""
+    object slides free and decelerates by its dynamic friction alone; after PROBE_PAUSE_STEPS
+    it backs off along the same line at PROBE_RETREAT_SPEED to where it started, then stays.
+    `speed` and `angle` are per environment; `resample` draws new ones for the environments
+    whose episode restarts."""
 
     def __init__(self, task, num_envs, control_dt, speed_range=(PROBE_SPEED, PROBE_SPEED), angle_range=0.0):
         L = layout.LAYOUTS[task]
@@ -70,6 +78,7 @@ class ProbePolicy:
         self.speed_range, self.angle_range = tuple(speed_range), float(angle_range)
         self.direction = np.zeros((num_envs, 2))
         self.push_steps = np.zeros(num_envs, dtype=int)
+        self.retreat_steps = np.zeros(num_envs, dtype=int)
         self.speed = np.zeros(num_envs)
         self.step_index = np.zeros(num_envs, dtype=int)
 
@@ -86,11 +95,16 @@ class ProbePolicy:
         self.direction[idx] = np.stack([np.cos(ang), np.sin(ang)], axis=1)
         self.speed[idx] = speed
         self.push_steps[idx] = np.ceil(np.maximum(dist - self.reach + PROBE_PUSH, 0.0) / (speed * self.dt))
+        travelled = self.push_steps[idx] * speed * self.dt
+        self.retreat_steps[idx] = np.round(travelled / (PROBE_RETREAT_SPEED * self.dt))
         self.step_index[idx] = 0
 
     def __call__(self):
         """The normalised actions (n, 2) of the current step; advances each probe by one step."""
-        pushing = self.step_index < self.push_steps
-        v = np.where(pushing[:, None], self.speed[:, None] * self.direction, 0.0)
+        k, start_back = self.step_index, self.push_steps + PROBE_PAUSE_STEPS
+        pushing = k < self.push_steps
+        back = (k >= start_back) & (k < start_back + self.retreat_steps)
+        v = np.where(pushing[:, None], self.speed[:, None] * self.direction,
+                     np.where(back[:, None], -PROBE_RETREAT_SPEED * self.direction, 0.0))
         self.step_index += 1
         return v / self.max_speed

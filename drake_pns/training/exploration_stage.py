@@ -28,13 +28,14 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 import torch
 
+from drake_pns import layout
 from drake_pns.config import EnvConfig, VecEnvConfig, dump_config
-from drake_pns.envs.observation import ESTIMATOR_OBS_SCALE, OBS_DIM, estimator_obs_mean, OBS_SCALE
+from drake_pns.envs.observation import ESTIMATOR_OBS_SCALE, OBS_DIM, OBS_SCALE, estimator_obs_mean
+from drake_pns.io import atomic_open
 from drake_pns.learning.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 from drake_pns.learning.estimator import EstimatorEnsemble, exploration_reward
 from drake_pns.learning.networks import ExplorationPolicyNet
 from drake_pns.learning.ppo import PPOConfig, compute_gae, ppo_update
-from drake_pns import layout
 from drake_pns.properties import property_set
 from drake_pns.training.logs import StageLog, prepare_run_dir
 
@@ -93,6 +94,11 @@ class ExplorationConfig:
     reward_scale: float = 1.0
     """PPO learns from reward x reward_scale (as TaskPolicyConfig.reward_scale); logs show the
     unscaled reward."""
+    probe_replay_chunks: int = 0
+    """Warm-start probe chunks (num_envs episodes each) replayed in one NLL pass per PPO update,
+    after the rollout's own passes (0 = none). Measured without it: the 12 gradient steps per
+    update on the stochastic rollouts raised the deterministic poke's dynamic-friction RMSE from
+    the warm start's 0.24 to 0.39. The chunks are kept in warm_start/probe_episodes.pt for resume."""
     warm_start_epochs: int = 10
     warm_start_imitation_steps: int = 300
     probe_speed_range: tuple = (0.3, 0.3)
@@ -209,14 +215,17 @@ def train_exploration(config: ExplorationConfig, run_dir, thresholds, *, resume=
     with VecEnv(vec_cfg) as env, StageLog(run_dir, config.tensorboard) as logger:
         if config.warm_start_episodes and not state.warm_start_env_steps:
             t_ws = time.perf_counter()
-            state.warm_start = _warm_start(env, policy, estimator, opt_est, config, pset, log)
+            state.warm_start, probe_chunks = _warm_start(env, policy, estimator, opt_est, config, pset, log)
             state.warm_start_env_steps = state.warm_start.pop("env_steps")
+            with atomic_open(run_dir / "warm_start" / PROBE_FILE, "wb") as f:
+                torch.save(probe_chunks, f)
             state.wall_s += time.perf_counter() - t_ws
             logger.write({"update": 0, "env_steps": 0, "wall_s": round(state.wall_s, 1), "warm_start": state.warm_start}, 0)
             _save(run_dir, policy, estimator, opt_pi, opt_est, state, task, config, thresholds.tolist())
             # the warm-started pair before any PPO update, for comparison (docs/DESIGN.md)
             _save(run_dir / "warm_start", policy, estimator, opt_pi, opt_est, state, task, config,
                   thresholds.tolist())
+        probe_chunks = _load_probe_chunks(run_dir, config) if config.probe_replay_chunks else []
         obs, extras = env.reset()
         hidden = policy.initial_hidden(N)
         est_pre = estimator.initial_state(N)  # estimator state before `obs` was fed
@@ -290,6 +299,9 @@ def train_exploration(config: ExplorationConfig, run_dir, thresholds, *, resume=
 
             stats = ppo_update(evaluate, list(policy.parameters()), opt_pi, batch, config.ppo)
             est_loss = _train_estimator(estimator, opt_est, data, e0, config)
+            for j in range(config.probe_replay_chunks if probe_chunks else 0):  # round robin, deterministic
+                chunk = probe_chunks[(state.update * config.probe_replay_chunks + j) % len(probe_chunks)]
+                pretrain_estimator(estimator, opt_est, [chunk], 1, config.estimator_minibatch_envs, log=lambda m: None)
             state.update += 1
             state.env_steps += T * N
             state.wall_s = time.perf_counter() - start
@@ -309,6 +321,24 @@ def train_exploration(config: ExplorationConfig, run_dir, thresholds, *, resume=
     return {"env_steps": state.env_steps + state.warm_start_env_steps, "ppo_env_steps": state.env_steps,
             "warm_start_env_steps": state.warm_start_env_steps, "warm_start": state.warm_start,
             "wall_s": state.wall_s, "updates": state.update}
+
+
+PROBE_FILE = "probe_episodes.pt"
+
+
+def _load_probe_chunks(run_dir, config):
+    """The warm start's probe chunks for ExplorationConfig.probe_replay_chunks (a clear error
+    when a run with replay has lost them, or never had a warm start)."""
+    path = run_dir / "warm_start" / PROBE_FILE
+    if not config.warm_start_episodes:
+        raise ValueError("ExplorationConfig.probe_replay_chunks needs warm_start_episodes > 0 (the probe episodes)")
+    if not path.is_file():
+        raise CheckpointError(f"{path}: missing; it holds the warm start's probe episodes that "
+                              "probe_replay_chunks replays (start the stage afresh)")
+    try:
+        return torch.load(path, weights_only=True)
+    except Exception as err:  # truncated or not a tensor file
+        raise CheckpointError(f"{path}: unreadable ({err})") from err
 
 
 def _warm_start(env, policy, estimator, opt_est, config, pset, log):
@@ -337,7 +367,7 @@ def _warm_start(env, policy, estimator, opt_est, config, pset, log):
     return {"env_steps": (n_chunks + 2) * N * T, "episodes": n_chunks * N, "estimator_nll": nll,
             "imitation_mse": mse,
             "rmse_prior": {n: round(float(v), 4) for n, v in zip(pset.names, prior)},
-            "rmse_after": {n: round(float(v), 4) for n, v in zip(pset.names, rmse)}}
+            "rmse_after": {n: round(float(v), 4) for n, v in zip(pset.names, rmse)}}, chunks
 
 
 def collect_probe_rollouts(env, probe, rng, steps, pset):

@@ -119,6 +119,7 @@ exploration:
   warm_start_episodes: 1024
   critic_warmup_updates: 10
   reward_scale: 0.1
+  probe_replay_chunks: 0
   warm_start_epochs: 10
   warm_start_imitation_steps: 300
   probe_speed_range:
