@@ -17,6 +17,10 @@ The estimator sees exactly the observation the policy sees (the noisy 5-vector o
 computed from the estimate after the observation that step produced; at an episode end (the
 next observation belongs to the new episode) from the last estimate of the ending episode.
 
+Optional warm start (ExplorationConfig.warm_start_episodes, ours): before the first update,
+scripted probe episodes train the estimator and the actor imitates the canonical probe; the pair
+is also kept in warm_start/ (with the probe episodes, probe_episodes.pt).
+
 Run folder: config.yaml, exploration_policy.pt and estimator.pt (the latest update, written
 atomically every `checkpoint_every` updates and at the end), log.jsonl; `resume=True`
 continues from them.
@@ -82,8 +86,8 @@ class ExplorationConfig:
     warm_start_episodes: int = 0
     """Warm start (ours; 0 = off, the paper's cold start): before PPO, this many scripted probe
     episodes (envs/scripted.ProbePolicy: one poke at a speed drawn from `probe_speed_range`,
-    direction within +-`probe_angle_range` of the object centre, then the pusher stops dead and
-    the object slides free) train the estimator for `warm_start_epochs`
+    direction within +-`probe_angle_range` of the object centre, then the pusher stops dead, the
+    object slides free, and the pusher backs off to its start) train the estimator for `warm_start_epochs`
     passes of the NLL, and the explorer's actor imitates the canonical probe (PROBE_SPEED,
     straight at the centre) for `warm_start_imitation_steps` steps. Measured: from a cold start
     the explorer learned to keep still and the estimator never left its prior (docs/DESIGN.md)."""
