@@ -12,6 +12,11 @@ STRIKE_SPEED = 1.0  # [m/s]
 APPROACH_SPEED = 0.8  # [m/s]
 
 
+def half_extent(task):
+    """The object's half size along a central push [m]: the puck's radius, the box's half width."""
+    return layout.PUCK_RADIUS if task == "striking" else 0.5 * layout.BOX_SIZE[0]
+
+
 def scripted_action(task, obs, goal, t):
     """obs (n, 5), goal (n, 2), t (n,) time since reset [s] -> normalised actions (n, 2)."""
     L = layout.LAYOUTS[task]
@@ -20,8 +25,7 @@ def scripted_action(task, obs, goal, t):
     to_obj /= np.maximum(np.linalg.norm(to_obj, axis=1, keepdims=True), 1e-6)
     aim = goal - obj
     aim /= np.maximum(np.linalg.norm(aim, axis=1, keepdims=True), 1e-6)
-    half = layout.PUCK_RADIUS if task == "striking" else 0.5 * layout.BOX_SIZE[0]
-    behind = obj - aim * (half + layout.PUSHER_RADIUS + 0.03)
+    behind = obj - aim * (half_extent(task) + layout.PUSHER_RADIUS + 0.03)
     to_behind = behind - pusher
     dist_behind = np.linalg.norm(to_behind, axis=1, keepdims=True)
     v = np.where(
@@ -72,8 +76,7 @@ class ProbePolicy:
     def __init__(self, task, num_envs, control_dt, speed_range=(PROBE_SPEED, PROBE_SPEED), angle_range=0.0):
         L = layout.LAYOUTS[task]
         self.max_speed = L.max_pusher_speed
-        half = layout.PUCK_RADIUS if task == "striking" else 0.5 * layout.BOX_SIZE[0]
-        self.reach = half + layout.PUSHER_RADIUS
+        self.reach = half_extent(task) + layout.PUSHER_RADIUS
         self.dt = control_dt
         self.speed_range, self.angle_range = tuple(speed_range), float(angle_range)
         self.direction = np.zeros((num_envs, 2))

@@ -67,7 +67,8 @@ def evaluate_exploration_step(task, start_xy, object_xy, pusher_xy, com_xy_world
     pusher leaves its workspace, the object leaves its region or falls off the table, or the
     object is more than `max_displacement` [m] (per axis; `max_forward` in +x when > 0) from
     `start_xy`: the scene must stay one the task policy was trained to act from. Otherwise
-    CONTINUE; the estimation reward is computed by the learner from the estimator (drake_pns.learning.estimator.exploration_reward)."""
+    CONTINUE; the estimation reward is computed by the learner from the estimator
+    (drake_pns.learning.estimator.exploration_reward)."""
     task_outcome = evaluate_step(task, (1e9, 1e9), object_xy, 1.0, pusher_xy, com_xy_world)
     if task_outcome.failure:
         return task_outcome

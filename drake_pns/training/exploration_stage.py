@@ -401,12 +401,8 @@ def pretrain_estimator(estimator, optimizer, chunks, epochs, minibatch_envs, log
         for c in torch.randperm(len(chunks)).tolist():
             data = chunks[c]
             for idx in torch.randperm(data["obs"].shape[1]).split(minibatch_envs):
-                loss = estimator.loss(data["obs"][:, idx], data["dones"][:, idx], data["targets"][:, idx])
-                optimizer.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(estimator.parameters(), 1.0)
-                optimizer.step()
-                total += loss.item() / len(estimator.members)
+                total += _estimator_step(estimator, optimizer, data["obs"][:, idx], data["dones"][:, idx],
+                                         data["targets"][:, idx])
                 count += 1
         last = total / max(count, 1)
         log(f"  estimator warm start: epoch {epoch + 1}/{epochs}, NLL {last:.3f}")
@@ -446,14 +442,20 @@ def _train_estimator(estimator, optimizer, data, state0, config):
     for _ in range(config.estimator_epochs):
         for idx in torch.randperm(n).split(config.estimator_minibatch_envs):
             sub_state = [_slice_state(s, idx) for s in state0]
-            loss = estimator.loss(obs[:, idx], dones[:, idx], targets[:, idx], state=sub_state)
-            optimizer.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(estimator.parameters(), 1.0)
-            optimizer.step()
-            total += loss.item() / len(estimator.members)
+            total += _estimator_step(estimator, optimizer, obs[:, idx], dones[:, idx], targets[:, idx], sub_state)
             count += 1
     return total / max(count, 1)
+
+
+def _estimator_step(estimator, optimizer, obs, dones, targets, state=None):
+    """One gradient step of the members' summed NLL (gradient norm clipped at 1); returns the
+    mean NLL per member."""
+    loss = estimator.loss(obs, dones, targets, state=state)
+    optimizer.zero_grad()
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(estimator.parameters(), 1.0)
+    optimizer.step()
+    return loss.item() / len(estimator.members)
 
 
 def _slice_state(state, idx):

@@ -67,9 +67,9 @@ class ThresholdConfig:
     min_exploration_time_s: float = 0.0
     """The deployed switch rule's floor [s] (drake_pns.switching; 0 = the paper's rule), written
     to the deploy folder's bundle.json. Striking uses 1.0 s: in this stage's forced-switch trials
-    of a warm-started explorer (run runs/exp/probe3; seed 4242, not the evaluation seed), success was 0.36 / 0.46 /
-    0.50 / 0.51 for switches in [0, 0.2) / [0.2, 0.4) / [0.4, 0.6) / [0.6, 1.0) s and 0.68 / 0.61
-    in [1.0, 1.5) / [1.5, 2.5] s, while the uncertainty rule alone switched at 0.38 s, with the
+    of a warm-started explorer (run runs/exp/probe3; seed 4242, not the evaluation seed),
+    success was 0.36 / 0.46 / 0.50 / 0.51 for switches in [0, 0.2) / [0.2, 0.4) / [0.4, 0.6) /
+    [0.6, 1.0) s and 0.68 / 0.61 in [1.0, 1.5) / [1.5, 2.5] s, while the uncertainty rule alone switched at 0.38 s, with the
     puck still carried or sliding (docs/DESIGN.md)."""
 
     def __post_init__(self):
@@ -103,8 +103,9 @@ class PipelineConfig:
         no dense term, evaluation every 100 updates). Striking's exploration stage is warm-started
         with scripted probes (ExplorationConfig.warm_start_episodes; the explorer then starts from
         the imitated probe with action std 0.05 and 400 k PPO steps, the first 10 updates
-        training only the critic) and its exploration box
-        reaches 0.15 m ahead of the start (EnvConfig.exploration_max_forward)."""
+        training only the critic), its exploration box reaches 0.15 m ahead of the start
+        (EnvConfig.exploration_max_forward), and its switch waits at least 1.0 s
+        (ThresholdConfig.min_exploration_time_s)."""
         cfg = cls(task=task)
         if task == "striking":
             ex = cfg.exploration
