@@ -108,6 +108,9 @@ class PipelineConfig:
         (ThresholdConfig.min_exploration_time_s)."""
         cfg = cls(task=task)
         if task == "striking":
+            tp = cfg.task_policy
+            cfg = replace(cfg, task_policy=replace(
+                tp, warm_start_steps=256_000, critic_warmup_updates=20, total_env_steps=1_500_000, eval_episodes=200))
             ex = cfg.exploration
             env = replace(ex.vec.env, exploration_max_forward=0.15)
             cfg = replace(cfg, exploration=replace(
@@ -197,8 +200,10 @@ def _stage_task_policy(cfg, run_dir, *, resume, log, workers, progress):
                                 progress=progress)
     if not (out / "best.pt").is_file():  # evaluation disabled or never reached: keep the last
         shutil.copyfile(out / "last.pt", out / "best.pt")
-    return {"env_steps": int(summary["env_steps"]), "wall_s": summary["wall_s"],
-            "best_eval_success": summary["best_eval_success"], "outputs": [str(out / "best.pt")]}
+    return {"env_steps": int(summary["env_steps"]), "ppo_env_steps": int(summary["ppo_env_steps"]),
+            "warm_start_env_steps": int(summary["warm_start_env_steps"]), "warm_start": summary["warm_start"],
+            "wall_s": summary["wall_s"], "best_eval_success": summary["best_eval_success"],
+            "outputs": [str(out / "best.pt")]}
 
 
 def _stage_sensitivity(cfg, run_dir, *, resume, log, workers, progress):

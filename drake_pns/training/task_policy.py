@@ -64,6 +64,27 @@ class TaskPolicyConfig:
     """PPO learns from reward * reward_scale (success +3, failure -1.5): the critic's targets
     then sit near unit scale, so its loss no longer dominates the shared gradient-norm clip.
     Success is still counted by the paper's criterion."""
+    warm_start_steps: int = 0
+    """Expert warm start (ours, Striking only; 0 = off, the paper's cold start): before PPO,
+    the privileged strike expert (drake_pns.envs.expert) is calibrated on Drake rollouts, then
+    runs this many env steps in the training environments, and the actor's mean is fitted to
+    its actions by behaviour cloning. PPO then fine-tunes from there (docs/DESIGN.md)."""
+    warm_start_calibration_episodes: int = 600
+    """Strikes per calibration round of the expert's slide model (two rounds: speeds scaled
+    over a wide, then a narrow bracket around the model's)."""
+    warm_start_action_noise: float = 0.1
+    """Std of the Gaussian noise added to the expert's executed actions during the
+    demonstrations (normalised units; the labels stay the expert's clean actions), so the
+    demonstrations also cover states slightly off the expert's path."""
+    warm_start_epochs: int = 30
+    """Behaviour-cloning passes over the demonstrations (minibatches of ppo.minibatch_size)."""
+    warm_start_init_std: float = 0.1
+    """Action std PPO starts from after the warm start (normalised units; init_std is the
+    cold start's)."""
+    critic_warmup_updates: int = 0
+    """The first updates train only the critic (the actor and its std get no gradient): after
+    a warm start the critic starts untrained, and its noise would otherwise move the cloned
+    actor."""
 
 
 @dataclass
@@ -74,6 +95,8 @@ class _State:
     best_success: float = -1.0  # unused since best.pt is chosen by evaluation (kept for old checkpoints)
     best_eval: float = -1.0  # highest held-out success rate so far
     history: list = field(default_factory=list)
+    warm_start: dict = None  # the expert warm start's report once it has run
+    warm_start_env_steps: int = 0
 
 
 def normalized_properties(pset, properties):
@@ -145,6 +168,20 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
     # A resumed run continues with fresh episodes drawn from a seed derived from the update.
     vec_cfg = replace(config.vec, seed=config.vec.seed + 1_000_003 * state.update)
     N, T = vec_cfg.num_envs, config.rollout_steps
+    if config.warm_start_steps and state.warm_start is None:
+        t_warm = time.perf_counter()
+        state.warm_start, state.warm_start_env_steps = warm_start_from_expert(policy, config, run_dir, log=log)
+        policy.eval()
+        result = evaluate_task_policy(policy, task, episodes=config.eval_episodes, seed=config.eval_seed,
+                                      num_workers=vec_cfg.num_workers)
+        policy.train()
+        state.warm_start["held_out_success_rate"] = result["success_rate"]
+        state.history.append({"update": 0, "env_steps": 0, **result})
+        log(f"warm start: held-out success {result['success_rate']:.3f}")
+        state.best_eval = result["success_rate"]
+        state.wall_s += time.perf_counter() - t_warm
+        _save(run_dir / "best.pt", policy, optimizer, state, task, pset, config)
+        _save(run_dir / "last.pt", policy, optimizer, state, task, pset, config)
     with VecEnv(vec_cfg) as env, StageLog(run_dir, config.tensorboard) as logger:
         obs, extras = env.reset()
         hist = ObservationHistory(N, env.num_obs)
@@ -183,8 +220,12 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
                      "returns": ret.reshape(-1), "advantages": adv.reshape(-1), "mean": flat["mean"],
                      "std": flat["std"]}
 
-            def evaluate(idx, flat=flat):
+            freeze_actor = state.update < config.critic_warmup_updates
+
+            def evaluate(idx, flat=flat, freeze_actor=freeze_actor):
                 m, s, v = policy(flat["stack"][idx], flat["props"][idx], flat["goal"][idx])
+                if freeze_actor:  # no gradient reaches the actor or the action std
+                    m, s = m.detach(), s.detach()
                 d = torch.distributions.Normal(m, s)
                 return d.log_prob(flat["actions"][idx]).sum(-1), d.entropy().sum(-1), v, m, s.expand_as(m)
 
@@ -215,14 +256,108 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
                     _save(run_dir / "best.pt", policy, optimizer, state, task, pset, config)
             if state.update % config.checkpoint_every == 0 or done:
                 _save(run_dir / "last.pt", policy, optimizer, state, task, pset, config)
-    return {"env_steps": state.env_steps, "wall_s": state.wall_s, "updates": state.update,
-            "best_eval_success": state.best_eval}
+    return {"env_steps": state.env_steps + state.warm_start_env_steps, "ppo_env_steps": state.env_steps,
+            "warm_start_env_steps": state.warm_start_env_steps, "warm_start": state.warm_start,
+            "wall_s": state.wall_s, "updates": state.update, "best_eval_success": state.best_eval}
 
 
 def _save(path, policy, optimizer, state, task, pset, config):
     cfg = {"train": asdict(config), "policy": policy.hparams, "state": asdict(state)}
     save_checkpoint(path, kind="task_policy", task=task, property_names=list(pset.names), config=cfg,
                     state_dict={"policy": policy.state_dict(), "optimizer": optimizer.state_dict()})
+
+
+def warm_start_from_expert(policy, config, run_dir, *, log=print):
+    """The expert warm start (TaskPolicyConfig.warm_start_steps): calibrate the expert's slide
+    model (saved as warm_start/slide_model.json), run it with action noise in the training
+    environments, fit the actor's mean to its clean actions (MSE), and set the action std to
+    warm_start_init_std. Returns (report, env steps used); the demonstrations are seeded from
+    config.vec.seed. The critic is left to PPO's critic-only updates."""
+    from drake_pns.envs.expert import StrikeExpert, calibrate_slide_model
+    from drake_pns.envs.vec_env import VecEnv
+    from drake_pns.io import write_json_atomic
+
+    task = config.vec.env.task
+    if task != "striking":
+        raise ValueError(f"TaskPolicyConfig.warm_start_steps: the expert warm start exists for striking only, not {task!r}")
+    pset = property_set(task)
+    t0 = time.perf_counter()
+    n = config.warm_start_calibration_episodes
+    model, calib = calibrate_slide_model(config.vec.env, rounds=((n, 0.5, 1.4), (n, 0.85, 1.15)),
+                                         seed=config.vec.seed + 17,
+                                         progress=lambda r: log(f"expert calibration: {r}"))
+    out = run_dir / "warm_start"
+    out.mkdir(exist_ok=True)
+    write_json_atomic(out / "slide_model.json", calib)
+    vec_cfg = replace(config.vec, seed=config.vec.seed + 29)
+    N = vec_cfg.num_envs
+    steps = -(-config.warm_start_steps // N)
+    gen = torch.Generator().manual_seed(config.vec.seed + 31)
+    expert = StrikeExpert(N, model)
+    data = {"stack": [], "props": [], "goal": [], "actions": []}
+    successes = episodes = 0
+    with VecEnv(vec_cfg) as env:
+        obs, extras = env.reset()
+        hist = ObservationHistory(N, env.num_obs)
+        stack = hist.reset(obs)
+        for _ in range(steps):
+            label = torch.as_tensor(expert(obs.numpy(), extras["properties"].numpy(), extras["goal"].numpy()),
+                                    dtype=torch.float32)
+            data["stack"].append(stack)
+            data["props"].append(normalized_properties(pset, extras["properties"]))
+            data["goal"].append(extras["goal"].float())
+            data["actions"].append(label)
+            noise = config.warm_start_action_noise * torch.randn(label.shape, generator=gen)
+            obs, _, dones, extras = env.step(label + noise)
+            episodes += int(dones.sum())
+            successes += int((extras["success"] & dones).sum())
+            expert.reset(dones.numpy())
+            stack = hist.push(obs, dones)
+    data = {k: torch.cat(v) for k, v in data.items()}
+    demo_s = time.perf_counter() - t0
+    mse, held_out = imitate_expert(policy, data, config.warm_start_epochs, config.ppo.minibatch_size, gen)
+    with torch.no_grad():
+        policy.log_std.fill_(math.log(config.warm_start_init_std))
+    calib_steps = int(sum(r["env_steps"] for r in calib["rounds"]))
+    report = {"calibration": calib["rounds"], "demonstration_env_steps": steps * N,
+              "demonstration_episodes": episodes,
+              "demonstration_success_rate": successes / max(episodes, 1),
+              "action_noise": config.warm_start_action_noise, "bc_train_mse": mse, "bc_held_out_mse": held_out,
+              "calibration_and_demonstration_s": round(demo_s, 1), "wall_s": round(time.perf_counter() - t0, 1)}
+    write_json_atomic(out / "report.json", report)
+    log(f"warm start: {episodes} expert episodes (success {report['demonstration_success_rate']:.3f} with "
+        f"action noise {config.warm_start_action_noise}), behaviour-cloning MSE {mse:.4f} (held out {held_out:.4f})")
+    return report, calib_steps + steps * N
+
+
+def imitate_expert(policy, data, epochs, minibatch, generator):
+    """Behaviour cloning of the actor's mean on (stack, props, goal) -> expert action; the last
+    10 % of the samples (the latest demonstration steps) are held out. Returns (train MSE of
+    the last epoch, held-out MSE). The critic and the action std are left alone."""
+    S = data["actions"].shape[0]
+    split = int(0.9 * S)
+    params = [p for n, p in policy.named_parameters() if n.startswith("actor.")]
+    opt = torch.optim.Adam(params, lr=1e-3)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(epochs, 1))
+
+    def loss_of(idx):
+        feats = policy.features(data["stack"][idx], data["props"][idx], data["goal"][idx])
+        return ((policy.actor(feats) - data["actions"][idx]) ** 2).mean()
+
+    train = float("nan")
+    for _ in range(epochs):
+        total, count = 0.0, 0
+        for idx in torch.randperm(split, generator=generator).split(minibatch):
+            loss = loss_of(idx)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total, count = total + loss.item(), count + 1
+        sched.step()
+        train = total / max(count, 1)
+    with torch.no_grad():
+        held_out = loss_of(torch.arange(split, S)).item() if S > split else float("nan")
+    return train, held_out
 
 
 def steps_per_update(config):

@@ -1,0 +1,212 @@
+"""A privileged strike expert for Striking: the task policy's warm start (ours; docs/DESIGN.md).
+
+numpy only at import (the calibration imports the Drake environment when it runs). The expert
+reads what the privileged task policy reads, the noisy observation [puck x, y, yaw, pusher x, y],
+the true properties (physical units) and the goal, and strikes once:
+
+1. **line up**: drive the pusher (P-control, at most APPROACH_SPEED) to the point STRIKE_GAP
+   behind the puck on the line from the puck to the aim point;
+2. **strike**: drive along that line at a constant speed v until the pusher has reached
+   STRIKE_STOP_X (or carried the puck at least 1 cm), then
+3. **stop** dead and stay: the puck slides free and decelerates by its dynamic friction.
+
+The speed comes from a slide model fitted on Drake rollouts (`calibrate_slide_model`): the puck
+slides d = k v^2 / (2 mu_d g) from where the pusher releases it, with the factor k a linear
+function of `slide_features` (friction, restitution, mass, the CoM offset along and across the
+strike, the speed and how far the puck was carried). An off-centre CoM makes the sliding puck
+spin and drift sideways by about `drift[0] w + drift[1] w d` (w: the world CoM offset across
+the strike [m]); the expert aims that far to the other side of the target.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from drake_pns import layout
+from drake_pns.properties import property_set
+
+STRIKE_STOP_X = 0.14
+"""Pusher x where the strike stops [m] (the workspace ends at 0.15 m)."""
+STRIKE_GAP = 0.01
+"""Gap between the pusher and the puck at the line-up point [m]."""
+MIN_CARRY = 0.01
+"""The strike carries the puck at least this far past first contact [m]."""
+ALIGN_TOLERANCE = 0.006
+"""The strike starts when the pusher is this close to the line-up point [m] (observed)."""
+APPROACH_SPEED = 0.6
+"""Largest line-up speed [m/s]."""
+APPROACH_GAIN = 12.0
+"""Line-up P gain [1/s]."""
+CONTACT = layout.PUCK_RADIUS + layout.PUSHER_RADIUS
+FEATURE_NAMES = ("1", "mu_d", "e", "mass", "com_along", "|com_across|", "com_across^2", "v", "carry",
+                 "1/carry")
+
+ALIGN, STRIKE, STOP = 0, 1, 2
+
+
+def slide_features(mu, e, mass, com_along, com_across, v, carry):
+    """The slide factor's regressors (FEATURE_NAMES), each argument (n,) -> (n, 10)."""
+    mu, e, mass, com_along, com_across, v, carry = np.broadcast_arrays(
+        *(np.asarray(x, dtype=float) for x in (mu, e, mass, com_along, com_across, v, carry)))
+    return np.stack([np.ones_like(mu), mu, e, mass, com_along, np.abs(com_across), com_across ** 2, v, carry,
+                     1.0 / np.maximum(carry, 0.005)], axis=-1)
+
+
+@dataclass(frozen=True)
+class SlideModel:
+    """k = k_coef . slide_features (dimensionless), lateral drift = drift[0] w + drift[1] w d [m]."""
+
+    k_coef: tuple = (0.7,) + (0.0,) * 9
+    """Default: k = 0.7, the mean factor measured on nominal strikes (before any calibration)."""
+    drift: tuple = (0.0, 0.0)
+
+    def factor(self, features):
+        return np.maximum(features @ np.asarray(self.k_coef), 0.2)
+
+    def to_dict(self):
+        return {"k_coef": list(self.k_coef), "drift": list(self.drift), "features": list(FEATURE_NAMES)}
+
+    @classmethod
+    def from_dict(cls, d):
+        if list(d.get("features", FEATURE_NAMES)) != list(FEATURE_NAMES) or len(d["k_coef"]) != len(FEATURE_NAMES):
+            raise ValueError(f"slide model features {d.get('features')} do not match {list(FEATURE_NAMES)}")
+        return cls(k_coef=tuple(float(c) for c in d["k_coef"]), drift=tuple(float(c) for c in d["drift"]))
+
+
+def fit_slide_model(samples):
+    """Least squares on calibration samples (dict of arrays: mu, e, mass, com_along, com_across,
+    v, carry, slide, lateral; from `calibrate_slide_model`). Samples whose pusher never carried
+    the puck (carry < 5 mm) are left out of the speed fit."""
+    s = {k: np.asarray(v, dtype=float) for k, v in samples.items()}
+    ok = (s["carry"] > 0.005) & (s["v"] > 0.05)
+    k = s["slide"] * 2.0 * s["mu"] * layout.GRAVITY / np.maximum(s["v"], 1e-3) ** 2
+    A = slide_features(s["mu"], s["e"], s["mass"], s["com_along"], s["com_across"], s["v"], s["carry"])[ok]
+    k_coef = np.linalg.lstsq(A, k[ok], rcond=None)[0]
+    B = np.stack([s["com_across"], s["com_across"] * s["slide"]], axis=1)
+    drift = np.linalg.lstsq(B, s["lateral"], rcond=None)[0]
+    model = SlideModel(tuple(float(c) for c in k_coef), tuple(float(c) for c in drift))
+    return model, {"samples": int(ok.sum()), "k_mean": float(np.mean(k[ok])),
+                   "k_residual_sd": float(np.std(k[ok] - A @ k_coef)),
+                   "lateral_residual_sd_m": float(np.std(s["lateral"] - B @ drift))}
+
+
+class StrikeExpert:
+    """The batched expert: `reset(mask)` where episodes start, then `__call__(obs, props, goal)`
+    -> normalised actions (n, 2) every step. obs (n, 5), props (n, P) physical, goal (n, 2).
+    `speed_scale` (n,) multiplies the slide factor (1 = the model; the calibration varies it)."""
+
+    def __init__(self, num_envs, model=SlideModel(), task="striking"):
+        if task != "striking":
+            raise ValueError(f"the strike expert is for 'striking', not {task!r}")
+        self.model = model
+        self.pset = property_set(task)
+        self.max_speed = layout.LAYOUTS[task].max_pusher_speed
+        self.dt = 1.0 / layout.LAYOUTS[task].control_hz
+        self.phase = np.zeros(num_envs, dtype=int)
+        self.direction = np.zeros((num_envs, 2))
+        self.speed = np.zeros(num_envs)
+        self.left = np.zeros(num_envs)
+        self.speed_scale = np.ones(num_envs)
+        self.record = [dict() for _ in range(num_envs)]  # per strike: what the calibration needs
+        self._idx = {n: self.pset.index(n) for n in ("dynamic_friction", "restitution", "mass", "com_x", "com_y")}
+
+    def reset(self, mask=None):
+        mask = np.ones(self.phase.shape, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        self.phase[mask] = ALIGN
+        for i in np.flatnonzero(mask):
+            self.record[i] = {}
+
+    def __call__(self, obs, props, goal):
+        obs, props, goal = (np.asarray(x, dtype=float) for x in (obs, props, goal))
+        actions = np.zeros((obs.shape[0], 2))
+        for i in range(obs.shape[0]):
+            actions[i] = self._one(i, obs[i], props[i], goal[i])
+        return actions
+
+    def _one(self, i, obs, props, goal):
+        puck, pusher, yaw = obs[0:2], obs[3:5], obs[2]
+        if self.phase[i] == ALIGN:
+            c, s = math.cos(yaw), math.sin(yaw)
+            cx, cy = props[self._idx["com_x"]], props[self._idx["com_y"]]
+            wx, wy = c * cx - s * cy, s * cx + c * cy  # world CoM offset [m]
+            a0 = goal - puck
+            dist0 = max(float(np.linalg.norm(a0)), 1e-6)
+            a0 = a0 / dist0
+            n0 = np.array([-a0[1], a0[0]])
+            across, along = wx * n0[0] + wy * n0[1], wx * a0[0] + wy * a0[1]
+            drift = self.model.drift[0] * across + self.model.drift[1] * across * dist0
+            aim = goal - drift * n0
+            a = aim - puck
+            a = a / max(float(np.linalg.norm(a)), 1e-6)
+            to_lineup = puck - a * (CONTACT + STRIKE_GAP) - pusher
+            if np.linalg.norm(to_lineup) >= ALIGN_TOLERANCE:
+                v = APPROACH_GAIN * to_lineup
+                n = float(np.linalg.norm(v))
+                return (v * (APPROACH_SPEED / n) if n > APPROACH_SPEED else v) / self.max_speed
+            travel = max((STRIKE_STOP_X - pusher[0]) / max(a[0], 1e-3), STRIKE_GAP + MIN_CARRY)
+            carry = travel - STRIKE_GAP
+            release = pusher + a * (travel + CONTACT)
+            slide = float(np.linalg.norm(aim - release))
+            mu, e, m = (props[self._idx[n]] for n in ("dynamic_friction", "restitution", "mass"))
+            v = 0.5
+            for _ in range(6):  # k depends (weakly) on v: fixed-point iteration
+                k = self.model.factor(slide_features(mu, e, m, along, across, v, carry)) * self.speed_scale[i]
+                v = min(self.max_speed, math.sqrt(2.0 * mu * layout.GRAVITY * slide / max(float(k), 0.05)))
+            self.phase[i], self.direction[i], self.speed[i], self.left[i] = STRIKE, a, v, travel
+            self.record[i] = {"mu": mu, "e": e, "mass": m, "com_along": along, "com_across": across, "v": v,
+                              "carry": carry, "direction": a.copy()}
+        if self.phase[i] == STRIKE:
+            self.left[i] -= self.speed[i] * self.dt
+            if self.left[i] > 0.0:
+                return self.direction[i] * self.speed[i] / self.max_speed
+            self.phase[i] = STOP
+        return np.zeros(2)
+
+
+def calibrate_slide_model(env_config, *, rounds=((600, 0.5, 1.4), (600, 0.85, 1.15)), seed=0, model=SlideModel(),
+                          progress=None):
+    """Fit the slide model on Drake rollouts of the training environment (`env_config`, one
+    environment in this process, true state measured). Each round runs `episodes` strikes with
+    the current model, the slide factor scaled by U[lo, hi] per episode so the speeds bracket
+    the right one, and refits on that round's samples. Returns (model, report). ~10 s a round."""
+    from drake_pns.envs.drake_env import ManipulationEnv
+
+    env = ManipulationEnv(env_config)
+    rng = np.random.default_rng(seed)
+    report = {"rounds": []}
+    for episodes, lo, hi in rounds:
+        expert = StrikeExpert(1, model)
+        samples = {k: [] for k in ("mu", "e", "mass", "com_along", "com_across", "v", "carry", "slide", "lateral")}
+        successes = env_steps = 0
+        for _ in range(episodes):
+            obs = env.reset(rng)
+            expert.reset()
+            expert.speed_scale[0] = rng.uniform(lo, hi)
+            released = None
+            for _ in range(env.horizon_steps):
+                phase = expert.phase[0]
+                result = env.step(expert(obs[None], env.properties[None], env.target[None])[0])
+                obs = result.obs
+                env_steps += 1
+                if phase == STRIKE and expert.phase[0] == STOP:
+                    released = np.array(env.sim.object_pose()[:2])
+                if result.terminated or result.truncated:
+                    break
+            successes += int(result.success)
+            rec = expert.record[0]
+            if released is None or not rec:
+                continue
+            a = rec["direction"]
+            moved = np.array(env.sim.object_pose()[:2]) - released
+            for k in ("mu", "e", "mass", "com_along", "com_across", "v", "carry"):
+                samples[k].append(rec[k])
+            samples["slide"].append(float(moved @ a))
+            samples["lateral"].append(float(moved @ np.array([-a[1], a[0]])))
+        model, fit = fit_slide_model(samples)
+        report["rounds"].append({"episodes": episodes, "speed_scale": [lo, hi], "success_rate": successes / episodes,
+                                 "env_steps": env_steps, **fit})
+        if progress:
+            progress(report["rounds"][-1])
+    report["model"] = model.to_dict()
+    return model, report
