@@ -151,3 +151,52 @@ def test_critic_warmup_leaves_the_actor_alone(tmp_path):
     train_exploration(replace(cfg, total_env_steps=256), tmp_path / "a", [0.3] * 6, resume=True, log=lambda m: None)
     later = torch.load(tmp_path / "a" / "exploration_policy.pt", weights_only=True)["state_dict"]["policy"]
     assert any(not torch.equal(later[n], v) for n, v in fresh.state_dict().items() if n.startswith("actor."))
+
+
+def test_estimator_refit_on_the_deterministic_explorer_runs_once(tmp_path):
+    cfg = ExplorationConfig(
+        vec=VecEnvConfig(env=EnvConfig(mode="exploration", horizon_steps=12), num_envs=8, num_workers=1),
+        ppo=PPOConfig(minibatch_size=4, num_epochs=1), rollout_steps=8, total_env_steps=64, ensemble_size=2,
+        estimator_minibatch_envs=4, checkpoint_every=1, tensorboard=False, refit_episodes=9, refit_epochs=2,
+    )
+    logs = []
+    out = train_exploration(cfg, tmp_path, [0.3] * 6, log=logs.append)
+    # 9 episodes round up to 2 chunks of 8 environments, + one held-out chunk, 60 steps each
+    assert out["refit_env_steps"] == 3 * 8 * 60 and out["env_steps"] == 64 + 3 * 8 * 60
+    rf = out["refit"]
+    assert rf["episodes"] == 16 and set(rf["rmse_before"]) == set(rf["rmse_after"]) == set(STRIKING.names)
+    assert np.isfinite(rf["estimator_nll"]) and sum("estimator warm start: epoch" in m for m in logs) == 2
+    last = json.loads((tmp_path / "log.jsonl").read_text().splitlines()[-1])
+    assert last["refit"]["episodes"] == 16
+    from drake_pns.learning.checkpoints import load_checkpoint
+
+    saved = load_checkpoint(tmp_path / "estimator.pt", "estimator", "striking", STRIKING.names)
+    logs.clear()
+    again = train_exploration(cfg, tmp_path, [0.3] * 6, resume=True, log=logs.append)
+    assert not any("estimator refit:" in m for m in logs) and again["refit"] == rf  # done once, kept on resume
+    resaved = load_checkpoint(tmp_path / "estimator.pt", "estimator", "striking", STRIKING.names)
+    assert all(torch.equal(a, b) for a, b in zip(saved["state_dict"]["estimator"].values(),
+                                                 resaved["state_dict"]["estimator"].values()))
+
+
+def test_policy_rollouts_are_deterministic_and_reset_with_episodes():
+    from drake_pns.envs.vec_env import VecEnv
+    from drake_pns.training.exploration_stage import collect_policy_rollouts
+
+    policy = make_exploration_policy("striking", init_std=0.5)
+    cfg = VecEnvConfig(env=EnvConfig(mode="exploration", horizon_steps=5), num_envs=2, num_workers=1, seed=3)
+    runs = []
+    for _ in range(2):
+        with VecEnv(cfg, processes=False) as env:
+            runs.append(collect_policy_rollouts(env, policy, 12, STRIKING))
+    a, b = runs
+    assert a["obs"].shape == (12, 2, 5) and a["targets"].shape == (12, 2, 6)
+    assert torch.equal(a["actions"], b["actions"])  # the mean action: no sampling
+    assert a["dones"][4].all() and not a["dones"][3].any()  # 5-step episodes restart
+    # after a reset the recurrent state starts afresh: the first action of each episode is the same
+    # function of its first observation (same initial state), so it depends on obs only
+    first, again = a["actions"][0], a["actions"][5]
+    with torch.no_grad():
+        h = policy.initial_hidden(2)
+        expect, _, _, _ = policy.act(a["obs"][5], h, deterministic=True)
+    assert torch.allclose(again, expect, atol=1e-6) and first.shape == (2, 2)

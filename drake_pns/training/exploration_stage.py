@@ -112,6 +112,14 @@ class ExplorationConfig:
     distance then maps to the friction alone."""
     probe_angle_range: float = 0.05
     """[rad]"""
+    refit_episodes: int = 0
+    """Estimator refit (ours; 0 = off): after PPO, this many episodes of the final explorer
+    acting deterministically, as it does in evaluation and in the deployed diagram, train the
+    estimator for `refit_epochs` more passes of the NLL (one further chunk held out measures it
+    before and after). Why: during PPO the estimator learns from the stochastic rollouts, and
+    its accuracy on the deterministic poke drifted (dynamic-friction RMSE 0.24 -> 0.27-0.39
+    normalised, docs/DESIGN.md)."""
+    refit_epochs: int = 10
     tensorboard: bool = True
     error_from_step: int = 24
     """Per-property RMSE is logged over episode steps >= this (1 s), when exploration had time."""
@@ -127,6 +135,9 @@ class _State:
     """Env steps of the warm start's probe episodes (0 = none or not yet done)."""
     warm_start: dict = field(default_factory=dict)
     """The warm start's measurements (estimator NLL, held-out RMSE, imitation MSE)."""
+    refit_env_steps: int = 0
+    refit: dict = field(default_factory=dict)
+    """The estimator refit's measurements (held-out RMSE before and after), once done."""
 
 
 def make_exploration_policy(task, init_std=1.0):
@@ -322,8 +333,17 @@ def train_exploration(config: ExplorationConfig, run_dir, thresholds, *, resume=
                 progress(state.env_steps, config.total_env_steps, entry)
             if state.update % config.checkpoint_every == 0 or state.env_steps >= config.total_env_steps:
                 _save(run_dir, policy, estimator, opt_pi, opt_est, state, task, config, thresholds.tolist())
-    return {"env_steps": state.env_steps + state.warm_start_env_steps, "ppo_env_steps": state.env_steps,
-            "warm_start_env_steps": state.warm_start_env_steps, "warm_start": state.warm_start,
+        if config.refit_episodes and not state.refit_env_steps:
+            t_rf = time.perf_counter()
+            state.refit = refit_estimator(env, policy, estimator, opt_est, config, pset, log)
+            state.refit_env_steps = state.refit.pop("env_steps")
+            state.wall_s += time.perf_counter() - t_rf
+            logger.write({"update": state.update, "env_steps": state.env_steps, "wall_s": round(state.wall_s, 1),
+                          "refit": state.refit}, state.env_steps)
+            _save(run_dir, policy, estimator, opt_pi, opt_est, state, task, config, thresholds.tolist())
+    return {"env_steps": state.env_steps + state.warm_start_env_steps + state.refit_env_steps,
+            "ppo_env_steps": state.env_steps, "warm_start_env_steps": state.warm_start_env_steps,
+            "warm_start": state.warm_start, "refit_env_steps": state.refit_env_steps, "refit": state.refit,
             "wall_s": state.wall_s, "updates": state.update}
 
 
@@ -372,6 +392,45 @@ def _warm_start(env, policy, estimator, opt_est, config, pset, log):
             "imitation_mse": mse,
             "rmse_prior": {n: round(float(v), 4) for n, v in zip(pset.names, prior)},
             "rmse_after": {n: round(float(v), 4) for n, v in zip(pset.names, rmse)}}, chunks
+
+
+def refit_estimator(env, policy, estimator, opt_est, config, pset, log):
+    """ExplorationConfig.refit_episodes: rollouts of the deterministic explorer train the
+    estimator for refit_epochs passes; one more chunk, held out, measures it before and after.
+    Returns the measurements and the env steps used."""
+    N, T = env.num_envs, EXPLORATION_STEPS
+    n_chunks = max(1, -(-config.refit_episodes // N))
+    log(f"estimator refit: {n_chunks * N} episodes of the deterministic explorer, then {config.refit_epochs} epochs")
+    chunks = [collect_policy_rollouts(env, policy, T, pset) for _ in range(n_chunks)]
+    held_out = collect_policy_rollouts(env, policy, T, pset)
+    before = estimation_rmse(estimator, held_out, config.error_from_step)
+    nll = pretrain_estimator(estimator, opt_est, chunks, config.refit_epochs, config.estimator_minibatch_envs,
+                             log=log)
+    after = estimation_rmse(estimator, held_out, config.error_from_step)
+    log("estimator refit: held-out RMSE (normalised) " + ", ".join(
+        f"{n} {a:.3f} -> {b:.3f}" for n, a, b in zip(pset.names, before.tolist(), after.tolist())))
+    return {"env_steps": (n_chunks + 1) * N * T, "episodes": n_chunks * N, "estimator_nll": nll,
+            "rmse_before": {n: round(float(v), 4) for n, v in zip(pset.names, before)},
+            "rmse_after": {n: round(float(v), 4) for n, v in zip(pset.names, after)}}
+
+
+def collect_policy_rollouts(env, policy, steps, pset):
+    """Reset every environment and run the explorer's deterministic action for `steps` steps
+    (episodes restart automatically, the recurrent state reset with them). Returns (T, N, ...)
+    tensors like collect_probe_rollouts: obs, dones, targets, actions."""
+    obs, extras = env.reset()
+    hidden = policy.initial_hidden(env.num_envs)
+    out = {k: [] for k in ("obs", "dones", "targets", "actions")}
+    for _ in range(steps):
+        with torch.no_grad():
+            action, _, _, hidden = policy.act(obs, hidden, deterministic=True)
+        out["obs"].append(obs)
+        out["targets"].append(torch.as_tensor(pset.normalize(extras["properties"].numpy()), dtype=torch.float32))
+        out["actions"].append(action)
+        obs, _, dones, extras = env.step(action)
+        out["dones"].append(dones)
+        hidden = policy.reset_hidden(hidden, dones)
+    return {k: torch.stack(v) for k, v in out.items()}
 
 
 def collect_probe_rollouts(env, probe, rng, steps, pset):

@@ -115,7 +115,7 @@ class PipelineConfig:
             env = replace(ex.vec.env, exploration_max_forward=0.15)
             cfg = replace(cfg, exploration=replace(
                 ex, vec=replace(ex.vec, env=env), warm_start_episodes=1024, init_std=0.05, total_env_steps=400_000,
-                critic_warmup_updates=10, reward_scale=0.1,
+                critic_warmup_updates=10, reward_scale=0.1, refit_episodes=1024,
                 ppo=replace(ex.ppo, clip_value_loss=False, desired_kl=0.005, max_learning_rate=3e-4)),
                 thresholds=replace(cfg.thresholds, min_exploration_time_s=1.0))
         if task == "edge_pushing":

@@ -1,0 +1,176 @@
+"""The task policy's expert warm start: the slide-model fit on a synthetic case with a known
+answer, the expert's line-up / strike / stop on a hand case, what a calibrated strike does to the
+puck in the training scene, behaviour cloning, and that a resumed stage does not redo it."""
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from drake_pns import layout
+from drake_pns.config import EnvConfig, VecEnvConfig
+from drake_pns.envs.expert import (
+    CONTACT,
+    STOP,
+    STRIKE,
+    STRIKE_GAP,
+    STRIKE_STOP_X,
+    SlideModel,
+    StrikeExpert,
+    calibrate_slide_model,
+    fit_slide_model,
+    slide_features,
+)
+from drake_pns.learning.checkpoints import load_checkpoint
+from drake_pns.learning.ppo import PPOConfig
+from drake_pns.properties import property_set
+from drake_pns.training.task_policy import TaskPolicyConfig, imitate_expert, make_policy, train_task_policy
+
+STRIKING = property_set("striking")
+
+
+def test_fit_slide_model_recovers_a_known_model():
+    rng = np.random.default_rng(0)
+    n = 400
+    s = {"mu": rng.uniform(0.05, 0.3, n), "e": rng.uniform(0, 0.08, n), "mass": rng.uniform(0.02, 0.5, n),
+         "com_along": rng.uniform(-0.028, 0.028, n), "com_across": rng.uniform(-0.028, 0.028, n),
+         "v": rng.uniform(0.3, 1.2, n), "carry": rng.uniform(0.01, 0.2, n)}
+    true_k = np.array([0.6, 0.5, 0.0, 0.0, 1.0, -5.0, 0.0, 0.1, 0.2, 0.0])
+    k = slide_features(s["mu"], s["e"], s["mass"], s["com_along"], s["com_across"], s["v"], s["carry"]) @ true_k
+    s["slide"] = k * s["v"] ** 2 / (2 * s["mu"] * layout.GRAVITY)  # d = k v^2 / (2 mu g)
+    s["lateral"] = 2.0 * s["com_across"] + 3.0 * s["com_across"] * s["slide"]
+    model, fit = fit_slide_model(s)
+    assert np.allclose(model.k_coef, true_k, atol=1e-6)
+    assert np.allclose(model.drift, (2.0, 3.0), atol=1e-6)
+    assert fit["k_residual_sd"] < 1e-6 and fit["samples"] == n
+    assert SlideModel.from_dict(model.to_dict()) == model
+    with pytest.raises(ValueError, match="features"):
+        SlideModel.from_dict({**model.to_dict(), "features": ["1"]})
+
+
+def test_expert_lines_up_strikes_at_the_model_speed_and_stops():
+    model = SlideModel()  # k = 0.7 everywhere, no drift
+    expert = StrikeExpert(1, model)
+    props = STRIKING.nominal().copy()  # CoM centred
+    props[STRIKING.index("dynamic_friction")] = 0.1
+    goal = np.array([[0.35, 0.0]])
+    lineup_x = -(CONTACT + STRIKE_GAP)
+    # far from the line-up point: P-control towards it, capped at the approach speed
+    a = expert(np.array([[0.0, 0.0, 0.0, -0.2, 0.0]]), props[None], goal)[0]
+    assert a[0] > 0 and abs(a[1]) < 1e-12 and expert.phase[0] == 0
+    assert math.isclose(np.linalg.norm(a) * 1.2, 0.6)
+    # at the line-up point: strike along +x at sqrt(2 mu g d / k), d from release to the goal
+    a = expert(np.array([[0.0, 0.0, 0.0, lineup_x, 0.0]]), props[None], goal)[0]
+    release_x = STRIKE_STOP_X + CONTACT
+    v = math.sqrt(2 * 0.1 * layout.GRAVITY * (0.35 - release_x) / 0.7)
+    assert v < 1.2 and expert.phase[0] == STRIKE and math.isclose(a[0] * 1.2, v, rel_tol=1e-9) and abs(a[1]) < 1e-12
+    assert math.isclose(expert.record[0]["carry"], STRIKE_STOP_X - lineup_x - STRIKE_GAP)
+    steps = 1
+    while expert.phase[0] == STRIKE:
+        a = expert(np.array([[0.0, 0.0, 0.0, lineup_x, 0.0]]), props[None], goal)[0]
+        steps += 1
+    # it drives the planned distance (to x = STRIKE_STOP_X), then stays still
+    assert expert.phase[0] == STOP and np.all(a == 0)
+    assert math.ceil((STRIKE_STOP_X - lineup_x) / (v / 24.0)) == steps
+    expert.reset()
+    assert expert.phase[0] == 0 and expert.record[0] == {}
+
+
+def test_expert_aims_against_the_drift_of_an_off_centre_com():
+    model = SlideModel(drift=(3.0, 0.0))
+    expert = StrikeExpert(1, model)
+    props = STRIKING.nominal().copy()
+    props[STRIKING.index("com_y")] = 0.02  # across the strike, +y in the world at yaw 0
+    lineup = np.array([0.0, 0.0]) - np.array([1.0, 0.0]) * (CONTACT + STRIKE_GAP)
+    expert(np.array([[0.0, 0.0, 0.0, -0.3, 0.0]]), props[None], np.array([[0.35, 0.0]]))
+    # aim point 3 x 0.02 m to -y: the line-up point moves to +y, the strike points to -y
+    for _ in range(60):
+        lineup_y = 0.06 / 0.35 * (CONTACT + STRIKE_GAP)  # behind the puck on the aim line
+        expert(np.array([[0.0, 0.0, 0.0, lineup[0], lineup_y]]), props[None], np.array([[0.35, 0.0]]))
+        if expert.phase[0] == STRIKE:
+            break
+    assert expert.phase[0] == STRIKE and expert.direction[0, 1] < 0
+    assert math.isclose(expert.direction[0, 1] / expert.direction[0, 0], -0.06 / 0.35, rel_tol=1e-6)
+
+
+def test_a_calibrated_expert_strikes_pucks_into_the_target():
+    """Drake: one calibration round of 60 strikes (speeds over a bracket), then 20 nominal
+    pucks of random properties struck with the fitted model: most stop in the target."""
+    from drake_pns.envs.drake_env import ManipulationEnv
+
+    cfg = EnvConfig(task="striking", randomize_initial_state=True, object_xy_noise=0.06, object_x_extra=0.11)
+    model, report = calibrate_slide_model(cfg, rounds=((60, 0.6, 1.3),), seed=3)
+    r = report["rounds"][0]
+    assert r["samples"] >= 50 and 0.4 < r["k_mean"] < 1.0  # d = k v^2/(2 mu g): k < 1, energy is lost
+    env = ManipulationEnv(EnvConfig(task="striking"))
+    rng = np.random.default_rng(5)
+    expert = StrikeExpert(1, model)
+    successes = 0
+    for _ in range(20):
+        obs = env.reset(rng)
+        expert.reset()
+        for _ in range(env.horizon_steps):
+            result = env.step(expert(obs[None], env.properties[None], env.target[None])[0])
+            obs = result.obs
+            if result.terminated or result.truncated:
+                break
+        successes += result.success
+    assert successes >= 14  # ~0.9 measured over 300 episodes with two calibration rounds
+
+
+def test_imitate_expert_fits_the_actions():
+    torch.manual_seed(0)
+    policy = make_policy("striking")
+    n = 2048
+    stack = torch.randn(n, 5, 5) * 0.1
+    props = torch.rand(n, STRIKING.dim) * 2 - 1
+    goal = torch.tensor([0.35, 0.0]).expand(n, 2)
+    actions = torch.stack([0.5 * props[:, 1] + 0.2, -0.3 * stack[:, 0, 1] / 0.1], dim=1)  # smooth targets
+    data = {"stack": stack, "props": props, "goal": goal, "actions": actions}
+    before = ((policy.actor(policy.features(stack, props, goal)) - actions) ** 2).mean().item()
+    std = policy.log_std.detach().clone()
+    critic = [p.detach().clone() for p in policy.critic.parameters()]
+    train, held_out = imitate_expert(policy, data, 20, 256, torch.Generator().manual_seed(0))
+    assert held_out < 0.05 * before and train < 0.05 * before
+    assert torch.equal(policy.log_std.detach(), std)
+    assert all(torch.equal(a, b) for a, b in zip(critic, policy.critic.parameters()))
+
+
+def _tiny(total, **kw):
+    return TaskPolicyConfig(
+        vec=VecEnvConfig(env=EnvConfig(task="striking", closeness_bonus=20.0, randomize_initial_state=True),
+                         num_envs=8, num_workers=1),
+        ppo=PPOConfig(minibatch_size=64, num_epochs=2), rollout_steps=8, total_env_steps=total,
+        checkpoint_every=1, success_window=1, eval_every=0, warm_start_steps=160,
+        warm_start_calibration_episodes=8, warm_start_epochs=2, warm_start_init_std=0.2, critic_warmup_updates=1,
+        tensorboard=False, **kw)
+
+
+def test_task_policy_warm_start_runs_once_and_resumes(tmp_path):
+    out = train_task_policy(_tiny(64), tmp_path)
+    ws = out["warm_start"]
+    assert ws["demonstration_env_steps"] == 160 and len(ws["calibration"]) == 2
+    calib_steps = sum(r["env_steps"] for r in ws["calibration"])
+    assert out["warm_start_env_steps"] == 160 + calib_steps and out["ppo_env_steps"] == 64
+    assert out["env_steps"] == 64 + out["warm_start_env_steps"]
+    saved = json.loads((tmp_path / "warm_start" / "slide_model.json").read_text())
+    assert len(saved["model"]["k_coef"]) == 10
+    assert "held_out_success_rate" in ws and (tmp_path / "best.pt").is_file()
+    ckpt = load_checkpoint(tmp_path / "last.pt", "task_policy", "striking", STRIKING.names)
+    assert ckpt["config"]["state"]["warm_start"]["demonstration_env_steps"] == 160
+    # the first update trained only the critic: the std PPO starts from is the warm start's
+    first = json.loads((tmp_path / "log.jsonl").read_text().splitlines()[0])
+    assert math.isclose(first["action_std"], 0.2, rel_tol=1e-5)
+    before = (tmp_path / "warm_start" / "slide_model.json").stat().st_mtime_ns
+    out2 = train_task_policy(replace(_tiny(128)), tmp_path, resume=True)
+    assert out2["ppo_env_steps"] == 128 and out2["warm_start_env_steps"] == out["warm_start_env_steps"]
+    assert (tmp_path / "warm_start" / "slide_model.json").stat().st_mtime_ns == before  # not redone
+
+
+def test_warm_start_is_refused_for_other_tasks(tmp_path):
+    cfg = replace(_tiny(64), vec=VecEnvConfig(env=EnvConfig(task="edge_pushing"), num_envs=8, num_workers=1))
+    with pytest.raises(ValueError, match="striking only"):
+        train_task_policy(cfg, tmp_path)
