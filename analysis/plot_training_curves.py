@@ -1,7 +1,8 @@
 """Figure: training curves of one or more runs against environment steps.
 
 - task policy: training-episode success rate over the logged window (log.jsonl,
-  ``success_rate_window``) and held-out success of the deterministic policy (eval.jsonl);
+  ``success_rate_window``) and held-out success of the deterministic policy (eval.jsonl; the
+  expert warm start's, from training_report.json, as a star at 0 PPO steps);
 - exploration: rate of episodes whose estimate is accurate at the end (within the sensitivity
   thresholds, ``accurate_at_end_rate``) and failure rate (exploration/log.jsonl);
 - exploration: per-property RMSE of the estimator, normalised units (``rmse_normalised``).
@@ -14,6 +15,7 @@ Panels without data are left out. Reads ``<run>/task_policy/{log,eval}.jsonl`` a
 """
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -40,7 +42,16 @@ def load_run(path):
         "task": read_jsonl(path / "task_policy" / "log.jsonl"),
         "eval": read_jsonl(path / "task_policy" / "eval.jsonl"),
         "exploration": read_jsonl(path / "exploration" / "log.jsonl"),
+        "warm_start": _warm_start_success(path / "training_report.json"),
     }
+
+
+def _warm_start_success(report_path):
+    """The expert warm start's held-out success (training_report.json), or None."""
+    if not report_path.is_file():
+        return None
+    stage = json.loads(report_path.read_text()).get("stages", {}).get("task_policy", {})
+    return (stage.get("warm_start") or {}).get("held_out_success_rate")
 
 
 def smooth(values, window):
@@ -76,6 +87,8 @@ def plot_training_curves(runs, out, window=10):
             x, y = series(run["eval"], "success_rate")
             if x:
                 ax.plot(x, y, "o--", ms=4, color=c, label=f"{tag}held-out eval")
+            if run.get("warm_start") is not None:  # plotted at 0 PPO steps
+                ax.plot([0], [run["warm_start"]], "*", ms=10, color=c, label=f"{tag}held-out, expert warm start")
         if "exploration" in axes and run["exploration"]:
             ax = axes["exploration"]
             for key, ls, what in (

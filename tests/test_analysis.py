@@ -105,6 +105,10 @@ def test_training_curves_from_task_and_exploration_logs(tmp_path, script):
         ],
     )
     mod = script("plot_training_curves")
+    assert mod.load_run(run)["warm_start"] is None
+    (run / "training_report.json").write_text(json.dumps(
+        {"stages": {"task_policy": {"warm_start": {"held_out_success_rate": 0.91}}}}))
+    assert mod.load_run(run)["warm_start"] == 0.91  # drawn as a star at 0 PPO steps
     out = tmp_path / "curves.png"
     assert mod.main([str(run), "--out", str(out), "--smooth", "2"]) == 0
     assert is_png(out)

@@ -100,7 +100,12 @@ class PipelineConfig:
         (40 x metres gained towards the target) instead of the closeness bonus: with the
         closeness bonus its task policy learned to stand still (0 % success at 0.8 M steps).
         It keeps the settings of its shipped run (nominal-centred starts, no stall truncation,
-        no dense term, evaluation every 100 updates). Striking's exploration stage is warm-started
+        no dense term, evaluation every 100 updates). Striking's task policy is warm-started from
+        the privileged strike expert (TaskPolicyConfig.warm_start_steps, 256 k demonstration steps)
+        and fine-tuned by PPO for 1.5 M steps, the first 20 updates training only the critic; best.pt
+        is the best of the warm start and the periodic evaluations (200 episodes). Its exploration
+        stage ends with an estimator refit on the deterministic explorer's rollouts
+        (ExplorationConfig.refit_episodes 1024). Striking's exploration stage is warm-started
         with scripted probes (ExplorationConfig.warm_start_episodes; the explorer then starts from
         the imitated probe with action std 0.05 and 400 k PPO steps, the first 10 updates
         training only the critic), its exploration box reaches 0.15 m ahead of the start

@@ -4,8 +4,14 @@ Inputs per the paper: the last 5 observations, the ground-truth properties (norm
 [-1, 1] by the task's PropertySet) and the goal. Rollouts of `rollout_steps` steps in all
 environments, then a PPO update. The run folder holds the resolved config, `last.pt`
 (written atomically every `checkpoint_every` updates and at the end), `best.pt` (highest
-success rate over the training episodes of the last `success_window` updates) and
-`log.jsonl`; `resume=True` continues from `last.pt`.
+held-out success of the deterministic policy, evaluated every `eval_every` updates), `log.jsonl`
+and `eval.jsonl`; `resume=True` continues from `last.pt`.
+
+Expert warm start (ours, Striking; TaskPolicyConfig.warm_start_steps > 0): before the first
+PPO update the actor is fitted by behaviour cloning to a privileged strike expert
+(drake_pns.envs.expert) whose slide model is calibrated on Drake rollouts here; its held-out
+evaluation is the first candidate for `best.pt`, and the run's `warm_start/` folder holds the
+calibration (`slide_model.json`) and the warm start's report (`report.json`).
 
 CartPole (paper, appendix "Training setup": "default training settings") has no goal: its
 policy reads the last 5 of CartPoleEnv's 4-dim observations and the 4 normalised properties
