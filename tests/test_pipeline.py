@@ -65,6 +65,7 @@ def test_every_stage_resume_and_deploy_folder(tmp_path, half_succeed):
     for stage in STAGES:
         assert report[stage]["status"] == "done" and report[stage]["env_steps"] > 0 and report[stage]["wall_s"] >= 0
     assert report["task_policy"]["env_steps"] == 128 and report["exploration"]["env_steps"] == 128
+    assert report["exploration"]["refit_env_steps"] == 0 and report["task_policy"]["warm_start_env_steps"] == 0
     on_disk = json.loads((tmp_path / "training_report.json").read_text())
     assert on_disk["total_env_steps"] == sum(s["env_steps"] for s in report.values())
     assert half_succeed["n"] == 6

@@ -249,7 +249,8 @@ def _stage_exploration(cfg, run_dir, *, resume, log, workers, progress):
                                 progress=progress)
     return {"env_steps": int(summary["env_steps"]), "wall_s": summary["wall_s"],
             "ppo_env_steps": int(summary["ppo_env_steps"]), "warm_start_env_steps": int(summary["warm_start_env_steps"]),
-            "warm_start": summary["warm_start"],
+            "warm_start": summary["warm_start"], "refit_env_steps": int(summary["refit_env_steps"]),
+            "refit": summary["refit"],
             "outputs": [str(out / "exploration_policy.pt"), str(out / "estimator.pt")]}
 
 

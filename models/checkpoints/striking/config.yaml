@@ -41,15 +41,21 @@ task_policy:
     schedule: adaptive
     final_fraction: 0.1
   rollout_steps: 16
-  total_env_steps: 5000000
+  total_env_steps: 1500000
   checkpoint_every: 10
   success_window: 10
   eval_every: 50
-  eval_episodes: 100
+  eval_episodes: 200
   eval_seed: 999331
   init_std: 1.0
   tensorboard: true
   reward_scale: 0.1
+  warm_start_steps: 256000
+  warm_start_calibration_episodes: 600
+  warm_start_action_noise: 0.1
+  warm_start_epochs: 30
+  warm_start_init_std: 0.1
+  critic_warmup_updates: 20
 sensitivity:
   levels:
   - 0.0
@@ -126,6 +132,8 @@ exploration:
   - 0.3
   - 0.3
   probe_angle_range: 0.05
+  refit_episodes: 1024
+  refit_epochs: 10
   tensorboard: true
   error_from_step: 24
 thresholds:
