@@ -169,7 +169,8 @@ def calibrate_slide_model(env_config, *, rounds=((600, 0.5, 1.4), (600, 0.85, 1.
     """Fit the slide model on Drake rollouts of the training environment (`env_config`, one
     environment in this process, true state measured). Each round runs `episodes` strikes with
     the current model, the slide factor scaled by U[lo, hi] per episode so the speeds bracket
-    the right one, and refits on that round's samples. Returns (model, report). ~10 s a round."""
+    the right one, and refits on that round's samples. Returns (model, report). 20-50 s a round on
+    this machine."""
     from drake_pns.envs.drake_env import ManipulationEnv
 
     env = ManipulationEnv(env_config)

@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass, field, replace
 import torch
 
 from drake_pns import layout
-from drake_pns.config import EnvConfig, VecEnvConfig, dump_config
+from drake_pns.config import ConfigError, EnvConfig, VecEnvConfig, dump_config
 from drake_pns.envs.observation import OBS_SCALE
 from drake_pns.learning.checkpoints import load_checkpoint, save_checkpoint
 from drake_pns.learning.networks import ObservationHistory, TaskPolicyNet
@@ -285,7 +285,7 @@ def warm_start_from_expert(policy, config, run_dir, *, log=print):
 
     task = config.vec.env.task
     if task != "striking":
-        raise ValueError(f"TaskPolicyConfig.warm_start_steps: the expert warm start exists for striking only, not {task!r}")
+        raise ConfigError(f"TaskPolicyConfig.warm_start_steps: the expert warm start exists for striking only, not {task!r}")
     pset = property_set(task)
     t0 = time.perf_counter()
     n = config.warm_start_calibration_episodes
