@@ -234,3 +234,13 @@ def test_baselines_on_untrained_checkpoints(deploy_folders, script, capsys):
         assert 0.0 <= out[name]["success_rate"] <= 1.0
     assert mod.main(["--checkpoints", str(deploy_folders["striking"]), "--task", "edge_pushing",
                      "--episodes", "1"]) == 2  # a folder for another task: a clear error
+
+
+def test_iiwa_failure_classes(script):
+    mod = script("iiwa_failures")
+    log = {"pusher_xy": np.array([[0.0, 0.0], [0.16, 0.0]]), "object_xy": np.array([[0.0, 0.0], [0.2, 0.0]])}
+    assert mod.classify("striking", {"success": False, "failure": True, "log": log}) == "pusher_out"
+    log_in = {"pusher_xy": np.array([[0.1, 0.0]]), "object_xy": np.array([[0.9, 0.0]])}
+    assert mod.classify("striking", {"success": False, "failure": True, "log": log_in}) == "object_out"
+    assert mod.classify("striking", {"success": True, "failure": False, "log": log_in}) == "success"
+    assert mod.classify("striking", {"success": False, "failure": False, "log": log_in}) == "other"
