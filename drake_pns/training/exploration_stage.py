@@ -380,18 +380,11 @@ def _warm_start(env, policy, estimator, opt_est, config, pset, log):
     chunks = [collect_probe_rollouts(env, probe, rng, T, pset) for _ in range(n_chunks)]
     held_out = collect_probe_rollouts(env, probe, rng, T, pset)
     canonical = collect_probe_rollouts(env, ProbePolicy(pset.task, N, dt), rng, T, pset)
-    prior = estimation_rmse(estimator, held_out, config.error_from_step)
-    nll = pretrain_estimator(estimator, opt_est, chunks, config.warm_start_epochs, config.estimator_minibatch_envs,
-                             log=log)
-    rmse = estimation_rmse(estimator, held_out, config.error_from_step)
+    nll, prior, rmse = _train_and_measure(estimator, opt_est, chunks, held_out, config.warm_start_epochs, config, log)
     mse = imitate_probe(policy, canonical, config.warm_start_imitation_steps)
-    log("warm start: held-out RMSE (normalised) " + ", ".join(
-        f"{n} {a:.3f} -> {b:.3f}" for n, a, b in zip(pset.names, prior.tolist(), rmse.tolist()))
-        + f"; imitation MSE {mse:.2e}")
+    log(f"warm start: held-out RMSE (normalised) {_rmse_change(pset, prior, rmse)}; imitation MSE {mse:.2e}")
     return {"env_steps": (n_chunks + 2) * N * T, "episodes": n_chunks * N, "estimator_nll": nll,
-            "imitation_mse": mse,
-            "rmse_prior": {n: round(float(v), 4) for n, v in zip(pset.names, prior)},
-            "rmse_after": {n: round(float(v), 4) for n, v in zip(pset.names, rmse)}}, chunks
+            "imitation_mse": mse, "rmse_prior": _rmse_dict(pset, prior), "rmse_after": _rmse_dict(pset, rmse)}, chunks
 
 
 def refit_estimator(env, policy, estimator, opt_est, config, pset, log):
@@ -403,51 +396,68 @@ def refit_estimator(env, policy, estimator, opt_est, config, pset, log):
     log(f"estimator refit: {n_chunks * N} episodes of the deterministic explorer, then {config.refit_epochs} epochs")
     chunks = [collect_policy_rollouts(env, policy, T, pset) for _ in range(n_chunks)]
     held_out = collect_policy_rollouts(env, policy, T, pset)
-    before = estimation_rmse(estimator, held_out, config.error_from_step)
-    nll = pretrain_estimator(estimator, opt_est, chunks, config.refit_epochs, config.estimator_minibatch_envs,
-                             log=log)
-    after = estimation_rmse(estimator, held_out, config.error_from_step)
-    log("estimator refit: held-out RMSE (normalised) " + ", ".join(
-        f"{n} {a:.3f} -> {b:.3f}" for n, a, b in zip(pset.names, before.tolist(), after.tolist())))
+    nll, before, after = _train_and_measure(estimator, opt_est, chunks, held_out, config.refit_epochs, config, log)
+    log(f"estimator refit: held-out RMSE (normalised) {_rmse_change(pset, before, after)}")
     return {"env_steps": (n_chunks + 1) * N * T, "episodes": n_chunks * N, "estimator_nll": nll,
-            "rmse_before": {n: round(float(v), 4) for n, v in zip(pset.names, before)},
-            "rmse_after": {n: round(float(v), 4) for n, v in zip(pset.names, after)}}
+            "rmse_before": _rmse_dict(pset, before), "rmse_after": _rmse_dict(pset, after)}
+
+
+def _train_and_measure(estimator, optimizer, chunks, held_out, epochs, config, log):
+    """`epochs` NLL passes over `chunks`, with the held-out RMSE before and after ->
+    (last NLL, RMSE before (P,), RMSE after (P,)). The warm start's and the refit's core."""
+    before = estimation_rmse(estimator, held_out, config.error_from_step)
+    nll = pretrain_estimator(estimator, optimizer, chunks, epochs, config.estimator_minibatch_envs, log=log)
+    return nll, before, estimation_rmse(estimator, held_out, config.error_from_step)
+
+
+def _rmse_dict(pset, rmse):
+    return {n: round(float(v), 4) for n, v in zip(pset.names, rmse)}
+
+
+def _rmse_change(pset, before, after):
+    return ", ".join(f"{n} {a:.3f} -> {b:.3f}" for n, a, b in zip(pset.names, before.tolist(), after.tolist()))
 
 
 def collect_policy_rollouts(env, policy, steps, pset):
     """Reset every environment and run the explorer's deterministic action for `steps` steps
     (episodes restart automatically, the recurrent state reset with them). Returns (T, N, ...)
     tensors like collect_probe_rollouts: obs, dones, targets, actions."""
-    obs, extras = env.reset()
-    hidden = policy.initial_hidden(env.num_envs)
-    out = {k: [] for k in ("obs", "dones", "targets", "actions")}
-    for _ in range(steps):
+    hidden = [policy.initial_hidden(env.num_envs)]
+
+    def act(obs):
         with torch.no_grad():
-            action, _, _, hidden = policy.act(obs, hidden, deterministic=True)
-        out["obs"].append(obs)
-        out["targets"].append(torch.as_tensor(pset.normalize(extras["properties"].numpy()), dtype=torch.float32))
-        out["actions"].append(action)
-        obs, _, dones, extras = env.step(action)
-        out["dones"].append(dones)
-        hidden = policy.reset_hidden(hidden, dones)
-    return {k: torch.stack(v) for k, v in out.items()}
+            action, _, _, hidden[0] = policy.act(obs, hidden[0], deterministic=True)
+        return action
+
+    def restarted(obs, dones):
+        hidden[0] = policy.reset_hidden(hidden[0], dones)
+
+    return _collect_rollouts(env, steps, pset, act, restarted)
 
 
 def collect_probe_rollouts(env, probe, rng, steps, pset):
     """Reset every environment and run the probe policy for `steps` steps (episodes restart
     automatically, each with a new probe). Returns (T, N, ...) tensors: obs, dones, targets
     (normalised properties of the episode each observation belongs to), actions."""
+    return _collect_rollouts(
+        env, steps, pset, lambda obs: torch.as_tensor(probe(), dtype=torch.float32),
+        lambda obs, dones: probe.resample(rng, obs.numpy(), dones.numpy()))
+
+
+def _collect_rollouts(env, steps, pset, act, restarted):
+    """The rollout loop of collect_*_rollouts: reset every environment, call
+    `restarted(obs, all-True)`, then per step action = act(obs), step, `restarted(obs, dones)`."""
     obs, extras = env.reset()
-    probe.resample(rng, obs.numpy(), np.ones(env.num_envs, dtype=bool))
+    restarted(obs, torch.ones(env.num_envs, dtype=torch.bool))
     out = {k: [] for k in ("obs", "dones", "targets", "actions")}
     for _ in range(steps):
-        action = torch.as_tensor(probe(), dtype=torch.float32)
+        action = act(obs)
         out["obs"].append(obs)
         out["targets"].append(torch.as_tensor(pset.normalize(extras["properties"].numpy()), dtype=torch.float32))
         out["actions"].append(action)
         obs, _, dones, extras = env.step(action)
         out["dones"].append(dones)
-        probe.resample(rng, obs.numpy(), dones.numpy())
+        restarted(obs, dones)
     return {k: torch.stack(v) for k, v in out.items()}
 
 
