@@ -20,7 +20,8 @@ DRAKE_ONLY = [
 ]
 PLAIN = ["drake_pns.properties", "drake_pns.layout", "drake_pns.config", "drake_pns.envs.task_rules",
          "drake_pns.envs.observation", "drake_pns.sensitivity", "drake_pns.uncertainty",
-         "drake_pns.switching", "drake_pns.io", "drake_pns.training"]
+         "drake_pns.switching", "drake_pns.io", "drake_pns.training", "drake_pns.envs.scripted",
+         "drake_pns.envs.expert"]
 
 
 TORCH_ONLY = [

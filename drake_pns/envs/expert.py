@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_pns import layout
+from drake_pns.envs.scripted import half_extent
 from drake_pns.properties import property_set
 
 STRIKE_STOP_X = 0.14
@@ -38,7 +39,8 @@ APPROACH_SPEED = 0.6
 """Largest line-up speed [m/s]."""
 APPROACH_GAIN = 12.0
 """Line-up P gain [1/s]."""
-CONTACT = layout.PUCK_RADIUS + layout.PUSHER_RADIUS
+CONTACT = half_extent("striking") + layout.PUSHER_RADIUS
+"""Pusher-to-puck centre distance at contact [m] (as envs.scripted's probe reach)."""
 FEATURE_NAMES = ("1", "mu_d", "e", "mass", "com_along", "|com_across|", "com_across^2", "v", "carry",
                  "1/carry")
 

@@ -177,17 +177,12 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
     if config.warm_start_steps and state.warm_start is None:
         t_warm = time.perf_counter()
         state.warm_start, state.warm_start_env_steps = warm_start_from_expert(policy, config, run_dir, log=log)
-        policy.eval()
-        result = evaluate_task_policy(policy, task, episodes=config.eval_episodes, seed=config.eval_seed,
-                                      num_workers=vec_cfg.num_workers)
-        policy.train()
+        result, better = _held_out(policy, state, config, vec_cfg.num_workers)
         state.warm_start["held_out_success_rate"] = result["success_rate"]
-        state.history.append({"update": 0, "env_steps": 0, **result})
         log(f"warm start: held-out success {result['success_rate']:.3f}")
-        state.best_eval = result["success_rate"]
         state.wall_s += time.perf_counter() - t_warm
-        _save(run_dir / "best.pt", policy, optimizer, state, task, pset, config)
-        _save(run_dir / "last.pt", policy, optimizer, state, task, pset, config)
+        for name in ("best.pt", "last.pt") if better else ("last.pt",):
+            _save(run_dir / name, policy, optimizer, state, task, pset, config)
     with VecEnv(vec_cfg) as env, StageLog(run_dir, config.tensorboard) as logger:
         obs, extras = env.reset()
         hist = ObservationHistory(N, env.num_obs)
@@ -250,21 +245,31 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
                 progress(state.env_steps, config.total_env_steps, entry)
             done = state.env_steps >= config.total_env_steps
             if config.eval_every and state.update % config.eval_every == 0:
-                policy.eval()
-                result = evaluate_task_policy(policy, task, episodes=config.eval_episodes, seed=config.eval_seed,
-                                              num_workers=vec_cfg.num_workers)
-                policy.train()
-                state.history.append({"update": state.update, "env_steps": state.env_steps, **result})
+                result, better = _held_out(policy, state, config, vec_cfg.num_workers)
                 logger.write(state.history[-1], state.env_steps, name="eval.jsonl")
                 log(f"update {state.update}: held-out success {result['success_rate']:.3f}")
-                if result["success_rate"] > state.best_eval:
-                    state.best_eval = result["success_rate"]
+                if better:
                     _save(run_dir / "best.pt", policy, optimizer, state, task, pset, config)
             if state.update % config.checkpoint_every == 0 or done:
                 _save(run_dir / "last.pt", policy, optimizer, state, task, pset, config)
     return {"env_steps": state.env_steps + state.warm_start_env_steps, "ppo_env_steps": state.env_steps,
             "warm_start_env_steps": state.warm_start_env_steps, "warm_start": state.warm_start,
             "wall_s": state.wall_s, "updates": state.update, "best_eval_success": state.best_eval}
+
+
+def _held_out(policy, state, config, num_workers):
+    """The held-out evaluation of the deterministic policy (eval_episodes from eval_seed),
+    appended to state.history; state.best_eval is raised when it beats it. Returns (result,
+    whether it did: the caller then writes best.pt)."""
+    policy.eval()
+    result = evaluate_task_policy(policy, config.vec.env.task, episodes=config.eval_episodes, seed=config.eval_seed,
+                                  num_workers=num_workers)
+    policy.train()
+    state.history.append({"update": state.update, "env_steps": state.env_steps, **result})
+    better = result["success_rate"] > state.best_eval
+    if better:
+        state.best_eval = result["success_rate"]
+    return result, better
 
 
 def _save(path, policy, optimizer, state, task, pset, config):
