@@ -11,9 +11,10 @@ from drake_pns.config import EnvConfig, VecEnvConfig
 from drake_pns.envs.scripted import scripted_action
 
 
-def _vec_config(task, num_envs, num_workers, seed, envs_per_plant):
+def _vec_config(task, num_envs, num_workers, seed, envs_per_plant, physics=None):
+    env = EnvConfig(task=task)
     return VecEnvConfig(
-        env=EnvConfig(task=task),
+        env=env if physics is None else physics.apply(env),
         num_envs=num_envs,
         num_workers=num_workers,
         seed=seed,
@@ -21,13 +22,13 @@ def _vec_config(task, num_envs, num_workers, seed, envs_per_plant):
     )
 
 
-def bench_vec_env(task, num_envs, num_workers, steps, seed=0, chunk=24, envs_per_plant=4):
+def bench_vec_env(task, num_envs, num_workers, steps, seed=0, chunk=24, envs_per_plant=0, physics=None):
     """The vectorised environment driven by the scripted policy inside the workers, in
     rollout chunks of `chunk` steps (as an on-policy learner collects them)."""
     from drake_pns.envs.scripted import ScriptedPolicy
     from drake_pns.envs.vec_env import VecEnv
 
-    cfg = _vec_config(task, num_envs, num_workers, seed, envs_per_plant)
+    cfg = _vec_config(task, num_envs, num_workers, seed, envs_per_plant, physics)
     policy = ScriptedPolicy(task)
     episodes = successes = 0
     with VecEnv(cfg) as env:
@@ -48,14 +49,14 @@ def bench_vec_env(task, num_envs, num_workers, steps, seed=0, chunk=24, envs_per
     }
 
 
-def bench_vec_env_lockstep(task, num_envs, num_workers, steps, seed=0, envs_per_plant=4):
+def bench_vec_env_lockstep(task, num_envs, num_workers, steps, seed=0, envs_per_plant=0, physics=None):
     """The same through the per-step VecEnv.step API (one message per worker per step, the
     scripted policy in the learner process)."""
     import torch
 
     from drake_pns.envs.vec_env import VecEnv
 
-    cfg = _vec_config(task, num_envs, num_workers, seed, envs_per_plant)
+    cfg = _vec_config(task, num_envs, num_workers, seed, envs_per_plant, physics)
     with VecEnv(cfg) as env:
         obs, extras = env.reset()
         t = np.zeros(num_envs)
@@ -91,9 +92,26 @@ def bench_single(task, fidelity, steps, seed=0):
     return {"env_steps_per_s": steps / elapsed, "episodes": episodes, "time_step_s": env.sim.time_step}
 
 
-def bench_env(task="striking", num_envs=128, num_workers=0, steps=288, baseline_steps=240, envs_per_plant=4):
-    vec = bench_vec_env(task, num_envs, num_workers, steps, envs_per_plant=envs_per_plant)
-    lockstep = bench_vec_env_lockstep(task, num_envs, num_workers, steps // 2, envs_per_plant=envs_per_plant)
+def bench_env(
+    task="striking",
+    num_envs=128,
+    num_workers=0,
+    steps=288,
+    baseline_steps=240,
+    envs_per_plant=0,
+    physics=None,
+):
+    """`physics`: the training scene's PhysicsConfig; None = the task's pipeline preset (the
+    physics the shipped pipeline trains in)."""
+    from drake_pns.config import plant_copies
+    from drake_pns.training.pipeline import PipelineConfig
+
+    if physics is None:
+        physics = PipelineConfig.for_task(task).physics
+    vec = bench_vec_env(task, num_envs, num_workers, steps, envs_per_plant=envs_per_plant, physics=physics)
+    lockstep = bench_vec_env_lockstep(
+        task, num_envs, num_workers, steps // 2, envs_per_plant=envs_per_plant, physics=physics
+    )
     base = bench_single(task, "hifi", baseline_steps)
     return {
         "task": task,
@@ -102,7 +120,8 @@ def bench_env(task="striking", num_envs=128, num_workers=0, steps=288, baseline_
         "baseline_env_steps_per_s": base["env_steps_per_s"],
         "ratio": vec["env_steps_per_s"] / base["env_steps_per_s"],
         "num_envs": vec["num_envs"],
-        "envs_per_plant": envs_per_plant,
+        "envs_per_plant": plant_copies(_vec_config(task, 1, 1, 0, envs_per_plant, physics)),
+        "physics": physics.to_dict(),
         "num_workers": vec["num_workers"],
         "episodes": vec["episodes"],
         "successes_scripted": vec["successes"],

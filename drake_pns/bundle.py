@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from drake_pns.config import PhysicsConfig
 from drake_pns.envs.observation import ESTIMATOR_OBS_SCALE, OBS_DIM, OBS_SCALE, estimator_obs_mean
 from drake_pns.io import read_schema_json, write_json_atomic
 from drake_pns.learning.checkpoints import CheckpointError, load_checkpoint
@@ -81,6 +82,9 @@ class PolicyBundle:
     folder: str = ""
     min_exploration_time_s: float = 0.0
     error_thresholds: np.ndarray | None = None
+    physics: PhysicsConfig = PhysicsConfig()
+    """The training scene's physics the bundle was trained in (bundle.json's "physics"; a
+    bundle written before it existed was trained in the planar 1/72 s scene, the default)."""
 
     @property
     def property_names(self):
@@ -222,9 +226,11 @@ def untrained_bundle(task, seed=0, thresholds=None, time_cap_s=DEFAULT_TIME_CAP_
     return PolicyBundle(task, task_policy, exploration, estimator, th, float(time_cap_s))
 
 
-def save_bundle_manifest(folder, task, time_cap_s, min_exploration_time_s=0.0):
-    """Write bundle.json for the files already in `folder` (estimator.pt must exist)."""
+def save_bundle_manifest(folder, task, time_cap_s, min_exploration_time_s=0.0, physics=PhysicsConfig()):
+    """Write bundle.json for the files already in `folder` (estimator.pt must exist), with the
+    training physics and the property ranges the networks were trained on."""
     folder = Path(folder)
+    pset = property_set(task)
     write_json_atomic(
         folder / "bundle.json",
         {
@@ -234,6 +240,10 @@ def save_bundle_manifest(folder, task, time_cap_s, min_exploration_time_s=0.0):
             "property_names": list(property_set(task).names),
             "time_cap_s": float(time_cap_s),
             "min_exploration_time_s": float(min_exploration_time_s),
+            "physics": physics.to_dict(),
+            "property_ranges": {
+                n: [float(lo), float(hi)] for n, lo, hi in zip(pset.names, pset.low, pset.high)
+            },
             "files": FILES,
             "estimator_id": weights_id(load_estimator(folder / FILES["estimator"], task)),
         },
@@ -257,6 +267,11 @@ def load_bundle(folder, task):
     names = property_set(task).names
     if tuple(m["property_names"]) != tuple(names):
         raise BundleError(f"{manifest}: property names {m['property_names']} do not match {list(names)}")
+    _check_property_ranges(manifest, m, property_set(task))
+    try:
+        physics = PhysicsConfig(**m.get("physics", {}))
+    except (TypeError, ValueError) as err:
+        raise BundleError(f"{manifest}: physics {m.get('physics')}: {err}") from err
     for key, name in FILES.items():
         if not (folder / name).is_file():
             raise BundleError(f"checkpoint folder {folder}: missing {name} ({key})")
@@ -282,7 +297,24 @@ def load_bundle(folder, task):
         str(folder),
         float(m.get("min_exploration_time_s", 0.0)),
         np.array([np.inf if ps.saturated else ps.threshold for ps in sens.properties], dtype=float),
+        physics,
     )
+
+
+def _check_property_ranges(manifest_path, manifest, pset):
+    """BundleError when the bundle's networks were trained on other property ranges than the
+    library's (their normalisation would be wrong). Bundles written before bundle.json recorded
+    the ranges are not checked."""
+    ranges = manifest.get("property_ranges")
+    if ranges is None:
+        return
+    differ = [
+        f"{n}: bundle [{ranges[n][0]:g}, {ranges[n][1]:g}], library [{lo:g}, {hi:g}]"
+        for n, lo, hi in zip(pset.names, pset.low, pset.high)
+        if n in ranges and not np.allclose(ranges[n], [lo, hi], rtol=0, atol=1e-9)
+    ]
+    if differ:
+        raise BundleError(f"{manifest_path}: trained on other property ranges ({'; '.join(differ)})")
 
 
 def _check_switch_rule(folder, manifest, thresholds, task):

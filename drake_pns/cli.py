@@ -74,19 +74,36 @@ def cmd_calibrate(args):
         return 0
     from drake_pns.scene.restitution_calibration import calibrate_all
 
-    calibrate_all(progress=progress)
+    if args.time_step is not None:
+        from drake_pns.config import EnvConfig
+
+        EnvConfig(time_step=args.time_step)  # the same validation as the config field
+    fidelities = ("training", "hifi") if args.scene == "all" else (args.scene,)
+    tasks = [args.task] if args.task else ["striking", "edge_pushing"]
+    calibrate_all(
+        tasks, fidelities, progress=progress, object_joint=args.object_joint, time_step=args.time_step
+    )
     return 0
 
 
 def cmd_bench(args):
-    from drake_pns.bench import bench_env
+    from dataclasses import replace
 
+    from drake_pns.bench import bench_env
+    from drake_pns.training.pipeline import PipelineConfig
+
+    physics = PipelineConfig.for_task(args.task).physics
+    if args.object_joint is not None:
+        physics = replace(physics, object_joint=args.object_joint)
+    if args.time_step is not None:
+        physics = replace(physics, time_step=args.time_step)
     result = bench_env(
         args.task,
         num_envs=args.num_envs,
         num_workers=args.workers,
         steps=args.steps,
         envs_per_plant=args.envs_per_plant,
+        physics=physics,
     )
     if args.json:
         _print_json(result)
@@ -437,6 +454,28 @@ def build_parser():
         help="restitution (default): every scene's restitution map; arm: the deployed iiwa's tip "
         "response to strike and poke commands (models/calibration/arm_response.json)",
     )
+    c.add_argument(
+        "--task", choices=["striking", "edge_pushing"], help="restitution: one task (default both)"
+    )
+    c.add_argument(
+        "--scene",
+        choices=("all", "training", "hifi"),
+        default="all",
+        help="restitution: which scenes to re-measure (default all)",
+    )
+    c.add_argument(
+        "--object-joint",
+        choices=["planar", "free"],
+        default="planar",
+        help="restitution: the training scene's object (EnvConfig.object_joint); its own calibration key",
+    )
+    c.add_argument(
+        "--time-step",
+        type=_seconds,
+        default=None,
+        metavar="SECONDS",
+        help="restitution: the training scene's time step [s] (default 1/72), e.g. 1/168",
+    )
     c.add_argument("--mount", help="arm: iiwa mount (default: the Striking task's, side)")
     c.add_argument(
         "--output", help="arm: where to write the JSON (default models/calibration/arm_response.json)"
@@ -450,7 +489,17 @@ def build_parser():
     e.add_argument("--num-envs", type=int, default=128)
     e.add_argument("--workers", type=int, default=0, help="0 = one per core")
     e.add_argument("--steps", type=int, default=288, help="control steps per environment")
-    e.add_argument("--envs-per-plant", type=int, default=4, help="training scenes per plant")
+    e.add_argument(
+        "--envs-per-plant", type=int, default=0, help="training scenes per plant (0 = by the scene)"
+    )
+    e.add_argument(
+        "--object-joint",
+        choices=["planar", "free"],
+        help="training object (default: the task preset's physics)",
+    )
+    e.add_argument(
+        "--time-step", type=_seconds, metavar="SECONDS", help="training time step [s] (default: the preset's)"
+    )
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=cmd_bench)
 

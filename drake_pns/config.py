@@ -150,18 +150,61 @@ class VecEnvConfig:
     """Worker processes; 0 = one per CPU core."""
     seed: int = 0
     """The one seed all environment randomness flows from."""
-    envs_per_plant: int = 4
-    """Training scenes simulated as copies in one plant (one Simulator), cheaper per
-    environment step with point contact (docs/PHYSICS.md); 1 gives every environment its own
-    diagram."""
+    envs_per_plant: int = 0
+    """Training scenes simulated as copies in one plant (one Simulator); 0 = by the scene
+    (`plant_copies`: 4 for the planar object, 1 for the free one, both measured fastest per
+    environment step; docs/PHYSICS.md); 1 gives every environment its own diagram."""
 
     def __post_init__(self):
-        if self.envs_per_plant < 1:
-            raise ConfigError(f"VecEnvConfig.envs_per_plant must be >= 1, got {self.envs_per_plant}")
+        if self.envs_per_plant < 0:
+            raise ConfigError(f"VecEnvConfig.envs_per_plant must be >= 0, got {self.envs_per_plant}")
         if self.num_envs < 1:
             raise ConfigError(f"VecEnvConfig.num_envs must be >= 1, got {self.num_envs}")
         if self.num_workers < 0:
             raise ConfigError(f"VecEnvConfig.num_workers must be >= 0, got {self.num_workers}")
+
+
+PLANT_COPIES = {"planar": 4, "free": 1}
+"""Copies per plant that run fastest per environment step (measured, pushing, 2026-12-15):
+planar 1/72 s 2,770 env steps/s per core with 4 copies vs 1,440 with 1; free 1/168 s 870 with
+1, 710 with 2, 540 with 4 (TAMSI's dense solve over all copies' contacts grows faster than
+linearly with the 12 feet per puck)."""
+
+
+def plant_copies(config):
+    """Copies per plant a VecEnvConfig asks for (its envs_per_plant, 0 = by the scene)."""
+    return config.envs_per_plant or PLANT_COPIES[config.env.object_joint]
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """The training scene's physics, one definition for a whole run: the pipeline writes it
+    into every stage's environment (PipelineConfig.resolved), the deploy folder's bundle.json
+    records it, and evaluating a bundle in the training simulator uses it. Fields as the
+    EnvConfig fields of the same names (docs/PHYSICS.md)."""
+
+    object_joint: str = "planar"
+    """'planar' (no roll or pitch; the shipped checkpoints of 2026-12-14) or 'free'."""
+    time_step: float = 0.0
+    """Training plant's time step [s]; 0 = 1/72 s."""
+    arm_response: bool = False
+    """The training pusher answers commands as the deployed arm (EnvConfig.arm_response)."""
+
+    def __post_init__(self):
+        EnvConfig(object_joint=self.object_joint, time_step=self.time_step)  # the same checks
+
+    FIELDS = ("object_joint", "time_step", "arm_response")
+
+    def apply(self, env):
+        """`env` (an EnvConfig) with this physics."""
+        return replace(env, **{f: getattr(self, f) for f in self.FIELDS})
+
+    @classmethod
+    def of(cls, env):
+        return cls(**{f: getattr(env, f) for f in cls.FIELDS})
+
+    def to_dict(self):
+        return {f: getattr(self, f) for f in self.FIELDS}
 
 
 def from_dict(cls, data, path="", *, base=None, source=None):

@@ -143,13 +143,15 @@ def one_shot_episode(
 _WORKER = {}
 
 
-def episode_env_config(task, time_cap_s, task_horizon_steps):
-    """The training environment of one-shot episodes: noise as in training, nominal start, and
-    a horizon covering the longest exploration plus the task phase."""
-    from drake_pns.config import EnvConfig
+def episode_env_config(task, time_cap_s, task_horizon_steps, physics=None):
+    """The training environment of one-shot episodes: noise as in training, nominal start, a
+    horizon covering the longest exploration plus the task phase, and `physics` (a
+    PhysicsConfig: the bundle's; None = the default planar scene)."""
+    from drake_pns.config import EnvConfig, PhysicsConfig
 
     cap_steps = get_task(task).control_steps(time_cap_s)
-    return EnvConfig(task=task, horizon_steps=cap_steps + task_horizon_steps + 1)
+    env = EnvConfig(task=task, horizon_steps=cap_steps + task_horizon_steps + 1)
+    return (physics or PhysicsConfig()).apply(env)
 
 
 def _init_worker(bundle, env_config, task_horizon_steps):
@@ -188,7 +190,7 @@ def run_episodes(
     results do not depend on the worker count). switch_steps: per-episode forced switch step or
     None; task_horizon_steps: 0 = the task's 300. Returns a list of EpisodeRecord in episode order."""
     horizon = task_horizon_steps or get_task(bundle.task).layout.horizon_steps
-    env_config = episode_env_config(bundle.task, bundle.time_cap_s, horizon)
+    env_config = episode_env_config(bundle.task, bundle.time_cap_s, horizon, bundle.physics)
     jobs = [
         (seed, i, None if switch_steps is None else int(switch_steps[i]), record_trace)
         for i in range(episodes)

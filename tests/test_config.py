@@ -8,6 +8,7 @@ import yaml
 from drake_pns.config import (
     ConfigError,
     EnvConfig,
+    PhysicsConfig,
     VecEnvConfig,
     config_yaml,
     dump_config,
@@ -55,9 +56,34 @@ def test_a_nested_mapping_keeps_the_values_it_does_not_name():
 
 @pytest.mark.parametrize("task", PRESET_TASKS)
 def test_preset_resolves_to_the_replace_chain_it_replaced(task):
-    # tests/data/for_task_<task>.yaml: PipelineConfig.for_task dumped before the presets were files.
-    assert PipelineConfig.for_task(task) == load_config(PipelineConfig, DATA / f"for_task_{task}.yaml")
+    # tests/data/for_task_<task>.yaml: PipelineConfig.for_task dumped before the presets were
+    # files. Changed on purpose since: the physics section (checked below) and envs_per_plant,
+    # 4 then, 0 (= by the scene, 4 for the planar object) now.
+    old = load_config(PipelineConfig, DATA / f"for_task_{task}.yaml")
+    preset = PipelineConfig.for_task(task)
+    tp, ex = preset.task_policy, preset.exploration
+    preset = replace(
+        preset,
+        physics=PhysicsConfig(),
+        task_policy=replace(tp, vec=replace(tp.vec, envs_per_plant=4)),
+        exploration=replace(ex, vec=replace(ex.vec, envs_per_plant=4)),
+    )
+    assert preset == old
     assert preset_path(task).is_file()
+
+
+def test_striking_trains_on_the_free_puck_at_1_168_s_with_the_arm_response():
+    physics = PipelineConfig.for_task("striking").physics
+    assert physics == PhysicsConfig(object_joint="free", time_step=1.0 / 168.0, arm_response=True)
+    resolved = PipelineConfig.for_task("striking").resolved()
+    assert PhysicsConfig.of(resolved.task_policy.vec.env) == physics
+    assert PhysicsConfig.of(resolved.exploration.vec.env) == physics
+
+
+def test_physics_set_in_a_stage_environment_is_an_error(tmp_path):
+    path = _write(tmp_path, "p.yaml", "task_policy:\n  vec:\n    env:\n      object_joint: free\n")
+    with pytest.raises(ConfigError, match="task_policy.vec.env.object_joint.*set physics.object_joint"):
+        load_pipeline_config("edge_pushing", [path])
 
 
 def _write(tmp_path, name, text):
@@ -156,20 +182,40 @@ def test_print_config_is_the_resolved_config_with_the_flags_last(tmp_path, capsy
     assert (tmp_path / "config.yaml").read_text() == out == config_yaml(expected)
 
 
-# What each shipped run was configured with, built independently of its config.yaml.
+# What each shipped run was configured with, built independently of its config.yaml. The runs
+# of 2026-12-14 asked for 4 copies per plant (envs_per_plant's default then) and trained in the
+# planar 1/72 s scene (PhysicsConfig's default).
+def _copies_4(cfg):
+    tp, ex = cfg.task_policy, cfg.exploration
+    return replace(
+        cfg,
+        task_policy=replace(tp, vec=replace(tp.vec, envs_per_plant=4)),
+        exploration=replace(ex, vec=replace(ex.vec, envs_per_plant=4)),
+    )
+
+
+def _striking_run():
+    return _copies_4(replace(PipelineConfig.for_task("striking"), physics=PhysicsConfig())).resolved()
+
+
+def _cartpole_run():
+    cfg = cartpole_task_policy_config()
+    return replace(cfg, vec=replace(cfg.vec, envs_per_plant=4))
+
+
 def _edge_pushing_run(r_motion):
     cfg = PipelineConfig.for_task("edge_pushing")
     exploration = replace(cfg.exploration, r_slide=0.0, estimator_epochs=1, estimator_minibatch_envs=64)
     if r_motion:
         exploration = replace(exploration, r_motion=0.5)
-    return replace(
-        cfg, task_policy=replace(cfg.task_policy, total_env_steps=1_720_000), exploration=exploration
+    return _copies_4(
+        replace(cfg, task_policy=replace(cfg.task_policy, total_env_steps=1_720_000), exploration=exploration)
     ).resolved()
 
 
 SHIPPED_RUNS = {
-    "striking": (PipelineConfig, lambda: PipelineConfig.for_task("striking").resolved()),
-    "cartpole": (TaskPolicyConfig, cartpole_task_policy_config),
+    "striking": (PipelineConfig, _striking_run),
+    "cartpole": (TaskPolicyConfig, _cartpole_run),
     "edge_pushing": (PipelineConfig, lambda: _edge_pushing_run(r_motion=True)),
 }
 SHIPPED = [

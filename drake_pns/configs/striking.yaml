@@ -3,6 +3,13 @@
 # Only the keys that differ from the defaults, each with what it does and why; the measurements
 # behind them: docs/DESIGN.md ("The pipeline").
 task: striking
+physics:
+  # A free puck on 12 contact spheres: the table's loads follow the CoM, so friction acts under it (docs/PHYSICS.md).
+  object_joint: free
+  # 1/168 s [s]: slide within 3 % of v^2/(2 mu g) at 0.6-1.0 m/s (1/144 s: 3.4 %); 7 plant steps per control step.
+  time_step: 0.005952380952380952
+  # The training pusher answers as the deployed arm (models/calibration/arm_response.json, `pns calibrate arm`).
+  arm_response: true
 task_policy:
   # Expert warm start [env steps]: the actor clones a privileged strike expert before PPO (faster, more precise).
   warm_start_steps: 256000

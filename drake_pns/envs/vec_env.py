@@ -25,7 +25,7 @@ import os
 import numpy as np
 import torch
 
-from drake_pns.config import VecEnvConfig
+from drake_pns.config import VecEnvConfig, plant_copies
 from drake_pns.envs.worker import EnvBatch, worker_main
 
 
@@ -46,7 +46,7 @@ class VecEnv:
         self.num_envs = config.num_envs
         self.reward_hook = reward_hook
         workers = config.num_workers or os.cpu_count() or 1
-        self.ranges = _split(config.num_envs, min(workers, config.num_envs), config.envs_per_plant)
+        self.ranges = _split(config.num_envs, min(workers, config.num_envs), plant_copies(config))
         self.device = torch.device("cpu")
         self._local = None
         self._conns, self._procs = [], []

@@ -5,6 +5,7 @@ import os
 
 import numpy as np
 
+from drake_pns.config import plant_copies
 from drake_pns.envs.drake_env import ManipulationEnv
 from drake_pns.tasks import CARTPOLE
 
@@ -69,13 +70,12 @@ class EnvBatch:
     """Environments [start, stop) of a VecEnv, stepped in this process."""
 
     def __init__(self, config, start, stop):
-        if config.env.task == CARTPOLE or config.envs_per_plant == 1:
+        copies = plant_copies(config)
+        if config.env.task == CARTPOLE or copies == 1:
             self.groups = None
             self.envs = [make_env(config.env) for _ in range(start, stop)]
         else:
-            self.groups = [
-                _Group(config.env, b - a) for a, b in group_bounds(start, stop, config.envs_per_plant)
-            ]
+            self.groups = [_Group(config.env, b - a) for a, b in group_bounds(start, stop, copies)]
             self.envs = [env for g in self.groups for env in g.envs]
         self.rngs = env_rngs(config.seed, config.num_envs)[start:stop]
         self.episode_steps = np.zeros(len(self.envs), dtype=np.int64)

@@ -15,6 +15,7 @@ import numpy as np
 
 from drake_pns import layout
 from drake_pns.properties import property_set
+from drake_pns.scene.restitution import MAX_ABS_ERROR
 from drake_pns.scene.restitution_calibration import APPROACH_GAPS, IMPACT_SPEEDS, MASSES, measure_restitution
 from drake_pns.scene.sim import SceneSim
 from drake_pns.tasks import TASKS, get_task
@@ -24,6 +25,7 @@ SLIDE_SPEEDS = (0.3, 0.6, 1.0)  # launch speeds of the slide checks [m/s]
 FRICTION_SPEEDS = (0.6, 1.0)  # the speeds friction_max_rel_error is taken over [m/s]
 FRICTIONS = (0.05, 0.15, 0.3)
 MAX_TILT_DEG = 5.0
+RESTITUTION_MAX_ABS_ERROR = MAX_ABS_ERROR  # [-], scene/restitution.py
 
 
 def _props(pset, **values):
@@ -252,7 +254,7 @@ def check_physics(
     }
     summary["passed"] = bool(
         summary["friction_max_rel_error"] <= 0.05
-        and summary["restitution_max_abs_error"] <= 0.1
+        and summary["restitution_max_abs_error"] <= RESTITUTION_MAX_ABS_ERROR
         and summary["max_tilt_deg"] < MAX_TILT_DEG
         and all(s["com_offset_turn_deg"] > s["com_centred_turn_deg"] + 1.0 for s in scenes.values())
     )

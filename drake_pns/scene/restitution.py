@@ -19,6 +19,10 @@ from drake_pns.scene.models import MODELS_DIR
 CALIBRATION_FILE = MODELS_DIR / "calibration" / "restitution.json"
 
 E_TOLERANCE = 0.01
+MAX_ABS_ERROR = 0.1
+"""A dissipation whose worst measured e (over speeds, masses, impact phases) is further than
+this from the map's value is not part of the map: the map's range is what the scene realises
+within it (the same tolerance `pns check-physics` applies to restitution)."""
 
 
 class CalibrationError(RuntimeError):
@@ -60,13 +64,35 @@ def save_restitution_maps(maps, path=CALIBRATION_FILE):
     write_json_atomic(path, data)
 
 
-def load_restitution_map(task, fidelity, path=CALIBRATION_FILE):
+DEFAULT_TRAINING_TIME_STEP = 1.0 / 72.0  # [s], scene/training.py's TRAINING_TIME_STEP
+
+
+def scene_key(task, fidelity, object_joint="planar", time_step=None):
+    """The calibration's key of one scene. The restitution a dissipation produces depends on
+    the time step and the object's joints, so every training variant has its own entry: the
+    shipped planar 1/72 s scene keeps the plain `<task>/training`, others are
+    `<task>/training/<joint>@<1/h>Hz` (e.g. `striking/training/free@168Hz`). The hifi scene has
+    one key per task."""
+    if fidelity != "training":
+        return f"{task}/{fidelity}"
+    h = DEFAULT_TRAINING_TIME_STEP if not time_step else float(time_step)
+    if object_joint == "planar" and abs(h - DEFAULT_TRAINING_TIME_STEP) < 1e-12:
+        return f"{task}/training"
+    return f"{task}/training/{object_joint}@{1.0 / h:.0f}Hz"
+
+
+def load_restitution_map(task, fidelity, path=CALIBRATION_FILE, *, object_joint="planar", time_step=None):
     path = Path(path)
     if not path.is_file():
         raise CalibrationError(f"restitution calibration {path} is missing; run `pns calibrate`")
     data = json.loads(path.read_text())
-    key = f"{task}/{fidelity}"
+    key = scene_key(task, fidelity, object_joint, time_step)
     if key not in data:
-        raise CalibrationError(f"{path} has no calibration for {key}; run `pns calibrate`")
+        flags = (
+            ""
+            if key.count("/") < 2
+            else f" --object-joint {object_joint} --time-step 1/{1.0 / time_step:.0f}"
+        )
+        raise CalibrationError(f"{path} has no calibration for {key}; run `pns calibrate restitution{flags}`")
     entry = data[key]
     return RestitutionMap(entry["dissipations"], entry["restitutions"], entry.get("meta", {}))

@@ -17,19 +17,39 @@ import numpy as np
 from drake_pns import layout
 from drake_pns.scene.restitution import (
     CALIBRATION_FILE,
+    MAX_ABS_ERROR,
     CalibrationError,
     RestitutionMap,
-    load_restitution_map,
     save_restitution_maps,
+    scene_key,
 )
 from drake_pns.scene.sim import SceneSim
 from drake_pns.tasks import TASKS, get_task
 
-# Below d ~ 3 s/m the measured e depends strongly on speed (impacts can even gain energy at
-# coarse time steps), so the training scene's grid starts well above it, at 6.5 s/m.
+# Below d ~ 3-6 s/m the measured e depends strongly on speed at coarse time steps (impacts can
+# even gain energy); the map keeps only the dissipations within MAX_ABS_ERROR (restitution.py),
+# so the low end of the grid counts only where the scene's time step makes it accurate.
 # The hydroelastic scene at 2 ms is well behaved down to d = 0.
 DISSIPATION_GRIDS = {
-    "training": (6.5, 8.0, 9.0, 10.0, 11.5, 13.0, 15.0, 17.0, 20.0, 25.0, 40.0),
+    "training": (
+        2.0,
+        3.0,
+        4.0,
+        5.0,
+        6.5,
+        8.0,
+        9.0,
+        10.0,
+        11.5,
+        13.0,
+        15.0,
+        17.0,
+        20.0,
+        25.0,
+        40.0,
+        70.0,
+        120.0,
+    ),
     "hifi": (0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.5, 8.0, 10.0, 13.0, 17.0, 25.0, 40.0, 70.0, 120.0),
 }  # [s/m]
 CARRY_TIME = 0.15  # still in contact this long after touching: the object is carried, e = 0 [s]
@@ -96,14 +116,16 @@ def calibrate(sim, pset, *, dissipations=None, speeds=None, masses=MASSES):
     lo, hi = table.min(axis=(1, 2, 3)), table.max(axis=(1, 2, 3))
     centre = 0.5 * (lo + hi)
     mono = np.minimum.accumulate(np.clip(centre, 0.0, None))
+    error = np.abs(table - mono[:, None, None, None]).max(axis=(1, 2, 3))
+    keep = error <= MAX_ABS_ERROR
+    if not keep.any():
+        raise CalibrationError(f"no dissipation realises any restitution within {MAX_ABS_ERROR}")
+    dissipations, mono, error = np.asarray(dissipations)[keep], mono[keep], error[keep]
     meta = {
         "time_step_s": sim.time_step,
         "speeds_m_per_s": list(speeds),
         "masses_kg": list(masses),
-        "max_abs_error_per_d": np.abs(table - mono[:, None, None, None])
-        .max(axis=(1, 2, 3))
-        .round(4)
-        .tolist(),
+        "max_abs_error_per_d": error.round(4).tolist(),
     }
     return RestitutionMap(list(map(float, dissipations)), list(map(float, mono)), meta), table
 
@@ -118,19 +140,29 @@ class _FixedDissipation:
         return self.d
 
 
-def calibrate_all(tasks=tuple(TASKS), fidelities=("training", "hifi"), progress=print):
-    """Calibrate every scene and write models/calibration/restitution.json."""
+def calibrate_all(
+    tasks=tuple(TASKS),
+    fidelities=("training", "hifi"),
+    progress=print,
+    *,
+    object_joint="planar",
+    time_step=None,
+):
+    """Calibrate every scene and write models/calibration/restitution.json, keeping the
+    entries of scenes not calibrated now. `object_joint` and `time_step` [s] select the training
+    scene's variant (its own key, restitution.scene_key); the hifi scene has one."""
     maps = {}
     if CALIBRATION_FILE.is_file():  # keep the scenes not re-calibrated now
-        for key in json.loads(CALIBRATION_FILE.read_text()):
-            maps[key] = load_restitution_map(*key.split("/"))
+        for key, entry in json.loads(CALIBRATION_FILE.read_text()).items():
+            maps[key] = RestitutionMap(entry["dissipations"], entry["restitutions"], entry.get("meta", {}))
     for task in tasks:
         for fidelity in fidelities:
-            sim = SceneSim(task, fidelity, restitution_map=_FixedDissipation(0.0))
-            maps[f"{task}/{fidelity}"], _ = calibrate(sim, get_task(task).property_set)
-            progress(
-                f"calibrated {task}/{fidelity}: e in [{maps[f'{task}/{fidelity}'].e_range[0]:.3f}, "
-                f"{maps[f'{task}/{fidelity}'].e_range[1]:.3f}]"
-            )
+            variant = {"object_joint": object_joint, "time_step": time_step} if fidelity == "training" else {}
+            sim = SceneSim(task, fidelity, restitution_map=_FixedDissipation(0.0), **variant)
+            key = scene_key(task, fidelity, object_joint, sim.time_step)
+            maps[key], _ = calibrate(sim, get_task(task).property_set)
+            maps[key].meta["object_joint"] = object_joint if fidelity == "training" else "free"
+            lo, hi = maps[key].e_range
+            progress(f"calibrated {key}: e in [{lo:.3f}, {hi:.3f}]")
     save_restitution_maps(maps)
     return maps

@@ -77,7 +77,9 @@ class SceneGroup:
         self.plant_context = self.plant.GetMyMutableContextFromRoot(self.context)
         self.task, self.fidelity = task, fidelity
         if restitution_map is None:
-            restitution_map = load_restitution_map(task, fidelity)
+            restitution_map = load_restitution_map(
+                task, fidelity, object_joint=object_joint, time_step=scenes[0][0].time_step
+            )
         self.restitution_map = restitution_map
         self._x = None
         self.slots = [Slot(self, scene, source) for (scene, _), source in zip(scenes, sources)]

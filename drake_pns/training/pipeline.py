@@ -40,7 +40,7 @@ from drake_pns.bundle import (
     save_bundle_manifest,
     weights_id,
 )
-from drake_pns.config import ConfigError, dump_config, load_config
+from drake_pns.config import ConfigError, EnvConfig, PhysicsConfig, dump_config, load_config
 from drake_pns.io import write_json_atomic
 from drake_pns.properties import property_set
 from drake_pns.sensitivity import DEFAULT_P
@@ -112,6 +112,10 @@ class PipelineConfig:
     """The one seed: every stage's seeds are derived from it."""
     time_cap_s: float = DEFAULT_TIME_CAP_S
     """Exploration time cap [s]: the switch to the task policy happens at the latest here."""
+    physics: PhysicsConfig = PhysicsConfig()
+    """The training scene's physics (object joints, time step, arm response): `resolved()`
+    writes it into every stage's environment; the deploy folder records it. Set it here, not
+    in a stage's `vec.env`."""
     task_policy: TaskPolicyConfig = TaskPolicyConfig()
     """Stage 1, the privileged task policy."""
     sensitivity: SensitivityConfig = SensitivityConfig()
@@ -128,6 +132,17 @@ class PipelineConfig:
             )
         if self.time_cap_s <= 0:
             raise ConfigError(f"PipelineConfig.time_cap_s must be > 0, got {self.time_cap_s}")
+        default = PhysicsConfig.of(EnvConfig())
+        for stage, env in (
+            ("task_policy", self.task_policy.vec.env),
+            ("exploration", self.exploration.vec.env),
+        ):
+            for name in PhysicsConfig.FIELDS:
+                if getattr(env, name) not in (getattr(default, name), getattr(self.physics, name)):
+                    raise ConfigError(
+                        f"{stage}.vec.env.{name}: {getattr(env, name)!r} differs from physics.{name} "
+                        f"({getattr(self.physics, name)!r}); set physics.{name} for the whole run"
+                    )
 
     @classmethod
     def for_task(cls, task):
@@ -140,9 +155,14 @@ class PipelineConfig:
     def resolved(self):
         """A copy with the task and the derived seeds written into every stage's config."""
         tp = self.task_policy
-        tp = replace(tp, vec=replace(tp.vec, env=replace(tp.vec.env, task=self.task), seed=self.seed))
+        ph = self.physics
+        tp = replace(
+            tp, vec=replace(tp.vec, env=ph.apply(replace(tp.vec.env, task=self.task)), seed=self.seed)
+        )
         ex = self.exploration
-        ex = replace(ex, vec=replace(ex.vec, env=replace(ex.vec.env, task=self.task), seed=self.seed + 1))
+        ex = replace(
+            ex, vec=replace(ex.vec, env=ph.apply(replace(ex.vec.env, task=self.task)), seed=self.seed + 1)
+        )
         return replace(self, task_policy=tp, exploration=ex)
 
 
@@ -277,6 +297,7 @@ def _stage_sensitivity(cfg, run_dir, *, resume, log, workers, progress):
         p=sc.p,
         step_counter=steps,
         horizon_steps=cfg.task_policy.vec.env.horizon_steps,
+        physics=cfg.physics,
     )
     save_sensitivity(out / "sensitivity.json", result)
     plot_sensitivity(result, out / "sensitivity.png")
@@ -370,6 +391,7 @@ def _trained_bundle(cfg, run_dir):
         np.zeros(property_set(cfg.task).dim),
         cfg.time_cap_s,
         weights_id(estimator),
+        physics=cfg.physics,
     )
 
 
@@ -425,7 +447,9 @@ def assemble_deploy(cfg, run_dir):
             shutil.copyfile(src, deploy / FILES[key])
     shutil.copyfile(run_dir / "sensitivity" / "sensitivity.png", deploy / "sensitivity.png")
     dump_config(cfg, deploy / "config.yaml")
-    save_bundle_manifest(deploy, cfg.task, cfg.time_cap_s, cfg.thresholds.min_exploration_time_s)
+    save_bundle_manifest(
+        deploy, cfg.task, cfg.time_cap_s, cfg.thresholds.min_exploration_time_s, physics=cfg.physics
+    )
     return deploy
 
 

@@ -13,7 +13,7 @@ from collections import deque
 import numpy as np
 import torch
 
-from drake_pns.config import EnvConfig, VecEnvConfig
+from drake_pns.config import EnvConfig, PhysicsConfig, VecEnvConfig
 from drake_pns.learning.networks import ObservationHistory
 from drake_pns.properties import property_set
 from drake_pns.sensitivity import DEFAULT_P, SensitivityData, sensitivity_thresholds
@@ -75,6 +75,7 @@ def collect_sensitivity(
     progress=None,
     step_counter=None,
     horizon_steps=0,
+    physics=PhysicsConfig(),
 ):
     """Run len(properties) x len(levels) x episodes_per_level episodes; returns SensitivityData
     per property. Each environment takes the next (property, level) episode from a queue when
@@ -87,7 +88,7 @@ def collect_sensitivity(
     pset = property_set(task)
     sweep = _Sweep(pset, levels, episodes_per_level, num_envs, np.random.default_rng(seed))
     cfg = VecEnvConfig(
-        env=EnvConfig(task=task, horizon_steps=horizon_steps),
+        env=physics.apply(EnvConfig(task=task, horizon_steps=horizon_steps)),
         num_envs=num_envs,
         num_workers=num_workers,
         seed=seed,
@@ -126,7 +127,8 @@ def run_sensitivity(policy, task, p=DEFAULT_P, **kwargs):
         **{
             k: (list(v) if isinstance(v, tuple) else v)
             for k, v in kwargs.items()
-            if k not in ("progress", "step_counter")
+            if k not in ("progress", "step_counter", "physics")
         },
+        "physics": kwargs.get("physics", PhysicsConfig()).to_dict(),
     }
     return sensitivity_thresholds(data, p=p, meta=meta)

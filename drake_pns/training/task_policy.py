@@ -26,7 +26,7 @@ from pathlib import Path
 import torch
 
 from drake_pns.bundle import make_task_policy
-from drake_pns.config import ConfigError, EnvConfig, VecEnvConfig, dump_config
+from drake_pns.config import ConfigError, EnvConfig, PhysicsConfig, VecEnvConfig, dump_config
 from drake_pns.learning.checkpoints import load_checkpoint, save_checkpoint
 from drake_pns.learning.imitation import clone_task_actor
 from drake_pns.learning.networks import ObservationHistory, TaskPolicyNet
@@ -349,6 +349,7 @@ def _held_out(run, num_workers):
         episodes=config.eval_episodes,
         seed=config.eval_seed,
         num_workers=num_workers,
+        physics=PhysicsConfig.of(config.vec.env),
     )
     run.policy.train()
     state.history.append({"update": state.update, "env_steps": state.env_steps, **result})
@@ -468,6 +469,7 @@ def evaluate_task_policy(
     num_workers=0,
     randomize_initial_state=False,
     deterministic=True,
+    physics=PhysicsConfig(),
 ):
     """Success rate of the privileged task policy (ground-truth properties) over `episodes`
     fresh episodes from `seed`, by the paper's criterion (no shaping bonus counted)."""
@@ -475,7 +477,7 @@ def evaluate_task_policy(
 
     pset = property_set(task)
     cfg = VecEnvConfig(
-        env=EnvConfig(task=task, randomize_initial_state=randomize_initial_state),
+        env=physics.apply(EnvConfig(task=task, randomize_initial_state=randomize_initial_state)),
         num_envs=min(num_envs, episodes),
         num_workers=num_workers,
         seed=seed,

@@ -8,6 +8,10 @@
 task: edge_pushing
 seed: 0
 time_cap_s: 2.5
+physics:
+  object_joint: planar
+  time_step: 0.0
+  arm_response: false
 task_policy:
   vec:
     env:
