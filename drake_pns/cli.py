@@ -190,11 +190,22 @@ def cmd_sim2sim(args):
     except DemoError as err:
         print(f"pns: error: {err}", file=sys.stderr)
         return 2
+    worlds = [w.strip() for w in args.sims.split(",") if w.strip()]
+    unknown = [w for w in worlds if w not in SIM2SIM_WORLDS]
+    if unknown or "training" not in worlds or len(set(worlds)) < 2:
+        print(
+            f"pns: error: --sims {args.sims!r}: name training and at least one of hifi, iiwa "
+            f"(known: {', '.join(SIM2SIM_WORLDS)})",
+            file=sys.stderr,
+        )
+        return 2
+    worlds = [w for w in SIM2SIM_WORLDS if w in worlds]
     summaries, records = {}, {}
-    for sim, evaluate, extra in (
-        ("training", evaluate_one_shot, {}),
-        ("iiwa", evaluate_deployed, {"max_time_s": args.max_time}),
-    ):
+    for sim in worlds:
+        if sim == "iiwa":
+            evaluate, extra = evaluate_deployed, {"max_time_s": args.max_time}
+        else:
+            evaluate, extra = evaluate_one_shot, {"fidelity": sim}
         bar = tqdm(total=args.episodes, desc=f"sim2sim ({sim})", unit="episode", file=sys.stderr)
 
         def progress(done, total, bar=bar):
@@ -205,42 +216,67 @@ def cmd_sim2sim(args):
             bundle, episodes=args.episodes, seed=args.seed, workers=args.workers, progress=progress, **extra
         )
         bar.close()
-    pairs = list(zip(records["training"], records["iiwa"]))
+    result = sim2sim_result(args, bundle, summaries, records)
+    if args.json:
+        _print_json(result)
+    else:
+        for sim in worlds:
+            s = summaries[sim]
+            lo, hi = s["success_rate_ci95"]
+            bias = s["per_property_bias"].get("dynamic_friction")
+            print(
+                f"{sim:>8}: success {s['success_rate']:.3f} (95 % CI {lo:.3f}-{hi:.3f}), exploration "
+                f"{s['exploration_time_s_mean']:.2f} s mean, failures {s['failure_rate']:.2f}"
+                + ("" if bias is None else f", dynamic-friction bias {bias:+.3f}")
+            )
+        for sim, key in (("iiwa", "gap"), ("hifi", "gap_hifi")):
+            if sim in summaries:
+                paired = result["paired" if sim == "iiwa" else "paired_hifi"]
+                print(
+                    f"{key} (training - {sim}): {result[key]:+.3f} over {args.episodes} paired episodes {paired}"
+                )
+    return 0
+
+
+SIM2SIM_WORLDS = ("training", "hifi", "iiwa")
+
+
+def _paired(a_records, b_records, a, b):
+    """The same objects in two worlds, episode by episode (McNemar-style counts)."""
+    pairs = list(zip(a_records, b_records))
+    return {
+        "both": sum(x.success and y.success for x, y in pairs),
+        f"{a}_only": sum(x.success and not y.success for x, y in pairs),
+        f"{b}_only": sum(y.success and not x.success for x, y in pairs),
+        "neither": sum(not (x.success or y.success) for x, y in pairs),
+    }
+
+
+def sim2sim_result(args, bundle, summaries, records):
+    """The `pns sim2sim --json` object (keys are a public interface, README): per world its
+    summary and success_rate_<world>; gap = training - iiwa with `paired` counts, gap_hifi =
+    training - hifi with `paired_hifi`; iiwa_joint_speed_max_ratio."""
     result = {
         "task": args.task,
         "seed": args.seed,
         "episodes": args.episodes,
         "checkpoints": bundle.folder,
         "max_time_s": args.max_time,
-        "success_rate_training": summaries["training"]["success_rate"],
-        "success_rate_iiwa": summaries["iiwa"]["success_rate"],
-        "gap": summaries["training"]["success_rate"] - summaries["iiwa"]["success_rate"],
-        # the same objects in both simulators, episode by episode (McNemar-style counts)
-        "paired": {
-            "both": sum(a.success and b.success for a, b in pairs),
-            "training_only": sum(a.success and not b.success for a, b in pairs),
-            "iiwa_only": sum(b.success and not a.success for a, b in pairs),
-            "neither": sum(not (a.success or b.success) for a, b in pairs),
-        },
-        # the largest joint speed over its data-sheet limit in any iiwa episode (> 1: exceeded)
-        "iiwa_joint_speed_max_ratio": summaries["iiwa"]["iiwa_joint_speed_max_ratio"],
-        "training": summaries["training"],
-        "iiwa": summaries["iiwa"],
+        "physics": bundle.physics.to_dict(),
     }
-    if args.json:
-        _print_json(result)
-    else:
-        for sim in ("training", "iiwa"):
-            s = summaries[sim]
-            lo, hi = s["success_rate_ci95"]
-            print(
-                f"{sim:>8}: success {s['success_rate']:.3f} (95 % CI {lo:.3f}-{hi:.3f}), exploration "
-                f"{s['exploration_time_s_mean']:.2f} s mean, failures {s['failure_rate']:.2f}"
-            )
-        print(
-            f"gap (training - iiwa): {result['gap']:+.3f} over {args.episodes} paired episodes {result['paired']}"
-        )
-    return 0
+    for sim, summary in summaries.items():
+        result[f"success_rate_{sim}"] = summary["success_rate"]
+    train = summaries["training"]["success_rate"]
+    if "iiwa" in summaries:
+        result["gap"] = train - summaries["iiwa"]["success_rate"]
+        result["paired"] = _paired(records["training"], records["iiwa"], "training", "iiwa")
+        # the largest joint speed over its data-sheet limit in any iiwa episode (> 1: exceeded)
+        result["iiwa_joint_speed_max_ratio"] = summaries["iiwa"]["iiwa_joint_speed_max_ratio"]
+    if "hifi" in summaries:
+        result["gap_hifi"] = train - summaries["hifi"]["success_rate"]
+        result["paired_hifi"] = _paired(records["training"], records["hifi"], "training", "hifi")
+    result.update(summaries)
+    return result
 
 
 def cmd_train(args):
@@ -331,9 +367,14 @@ def cmd_evaluate(args):
         bar.n = done
         bar.refresh()
 
-    if args.sim == "training":
+    if args.sim in ("training", "hifi"):
         summary, records = evaluate_one_shot(
-            bundle, episodes=args.episodes, seed=args.seed, workers=args.workers, progress=progress
+            bundle,
+            episodes=args.episodes,
+            seed=args.seed,
+            workers=args.workers,
+            progress=progress,
+            fidelity=args.sim,
         )
     else:
         from drake_pns.deploy.evaluate import evaluate_deployed
@@ -545,8 +586,9 @@ def build_parser():
     v.add_argument(
         "--sim",
         default="training",
-        choices=["training", "iiwa"],
-        help="training: the training simulator; iiwa: the deployed iiwa diagram",
+        choices=["training", "hifi", "iiwa"],
+        help="training: the training simulator (the bundle's physics); hifi: the hydroelastic free-object "
+        "scene at 2 ms with the same pusher (the physics gap without the arm); iiwa: the deployed iiwa diagram",
     )
     v.add_argument("--workers", type=int, default=0, help="0 = one per core")
     v.add_argument("--records", help="write every episode's record (JSON) to this file")
@@ -591,7 +633,15 @@ def build_parser():
     )
     d.set_defaults(func=cmd_demo)
 
-    c = sub.add_parser("sim2sim", help="the same one-shot episodes in the training simulator and on the iiwa")
+    c = sub.add_parser(
+        "sim2sim",
+        help="the same one-shot episodes in the training simulator, the hydroelastic scene and on the iiwa",
+    )
+    c.add_argument(
+        "--sims",
+        default="training,hifi,iiwa",
+        help="comma-separated worlds: training and at least one of hifi, iiwa (default all three)",
+    )
     c.add_argument("--task", default="striking", choices=list(TASKS))
     c.add_argument("--checkpoints", help="checkpoint folder (default models/checkpoints/<task>)")
     c.add_argument("--episodes", type=int, default=50)

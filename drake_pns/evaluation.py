@@ -154,12 +154,13 @@ def episode_env_config(task, time_cap_s, task_horizon_steps, physics=None):
     return (physics or PhysicsConfig()).apply(env)
 
 
-def _init_worker(bundle, env_config, task_horizon_steps):
+def _init_worker(bundle, env_config, task_horizon_steps, fidelity="training"):
     from drake_pns.envs.drake_env import ManipulationEnv
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     torch.set_num_threads(1)
-    _WORKER.update(bundle=bundle, env=ManipulationEnv(env_config), horizon=task_horizon_steps)
+    env = ManipulationEnv(env_config, fidelity=fidelity)
+    _WORKER.update(bundle=bundle, env=env, horizon=task_horizon_steps)
 
 
 def _run_one(job):
@@ -185,10 +186,14 @@ def run_episodes(
     record_trace=False,
     progress=None,
     task_horizon_steps=0,
+    fidelity="training",
 ):
     """`episodes` one-shot episodes (episode i draws everything from default_rng([seed, i]), so
-    results do not depend on the worker count). switch_steps: per-episode forced switch step or
-    None; task_horizon_steps: 0 = the task's 300. Returns a list of EpisodeRecord in episode order."""
+    results do not depend on the worker count, and the same seed gives the same objects in
+    either world). switch_steps: per-episode forced switch step or None; task_horizon_steps: 0 =
+    the task's 300; fidelity: "training" (the bundle's training physics) or "hifi" (the
+    hydroelastic free-object scene at 2 ms with the same pusher and command path: the physics
+    gap without the arm). Returns a list of EpisodeRecord in episode order."""
     horizon = task_horizon_steps or get_task(bundle.task).layout.horizon_steps
     env_config = episode_env_config(bundle.task, bundle.time_cap_s, horizon, bundle.physics)
     jobs = [
@@ -199,7 +204,7 @@ def run_episodes(
         _run_one,
         jobs,
         initializer=_init_worker,
-        initargs=(bundle, env_config, horizon),
+        initargs=(bundle, env_config, horizon, fidelity),
         workers=workers,
         progress=progress,
         chunksize=4,
@@ -246,6 +251,8 @@ def summarize(records, task, sim="training", wall_s=None, *, error_thresholds=No
       its error threshold (a saturated property, threshold +inf, always counts as met; an episode
       that ended while exploring is judged on its last estimate);
     - exploration_time_s_p10 / _p50 / _p90 beside _mean [s];
+    - per_property_bias: mean of (estimate - truth) at the switch, physical units, beside
+      per_property_rmse (an estimator that reads one world's objects systematically high or low);
     - exploration_time_s_by_property: per property, 5 equal bins of its sampling range
       (PropertySet low..high, by the true value): bin_edges (6, physical units), mean_s (5; None
       for an empty bin) and count (5).
@@ -272,6 +279,7 @@ def summarize(records, task, sim="training", wall_s=None, *, error_thresholds=No
         "per_property_rmse": {
             name: float(np.sqrt(np.mean(err[:, j] ** 2))) for j, name in enumerate(pset.names)
         },
+        "per_property_bias": {name: float(np.mean(err[:, j])) for j, name in enumerate(pset.names)},
         "per_property_units": {s.name: s.unit for s in pset.specs},
         "failure_rate": float(np.mean([r.failure for r in records])) if n else math.nan,
         "diverged": int(sum(r.diverged for r in records)),
@@ -331,8 +339,12 @@ def exploration_time_by_property(records, task, bins=5):
     return out
 
 
-def evaluate_one_shot(bundle, *, episodes, seed, workers=0, progress=None, task_horizon_steps=0):
-    """Rule-switched one-shot episodes in the training simulator -> (summary dict, records)."""
+def evaluate_one_shot(
+    bundle, *, episodes, seed, workers=0, progress=None, task_horizon_steps=0, fidelity="training"
+):
+    """Rule-switched one-shot episodes in the training simulator (or, fidelity "hifi", the
+    hydroelastic scene with the same pusher: see run_episodes) -> (summary dict, records); the
+    summary's "sim" is the fidelity."""
     t0 = time.perf_counter()
     records = run_episodes(
         bundle,
@@ -341,8 +353,9 @@ def evaluate_one_shot(bundle, *, episodes, seed, workers=0, progress=None, task_
         workers=workers,
         progress=progress,
         task_horizon_steps=task_horizon_steps,
+        fidelity=fidelity,
     )
-    return summarize_bundle(records, bundle, "training", time.perf_counter() - t0), records
+    return summarize_bundle(records, bundle, fidelity, time.perf_counter() - t0), records
 
 
 def summarize_bundle(records, bundle, sim, wall_s):

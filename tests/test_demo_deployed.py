@@ -205,15 +205,48 @@ def test_sim2sim_json_and_the_same_objects_in_both_simulators(deploy_folders):
     )
     assert out.returncode == 0, out.stderr
     s = last_json(out)
-    for key in ("training", "iiwa", "success_rate_training", "success_rate_iiwa", "gap", "paired"):
+    for key in ("training", "hifi", "iiwa", "success_rate_hifi", "gap_hifi", "paired_hifi", "physics"):
         assert key in s
-    assert s["training"]["sim"] == "training" and s["iiwa"]["sim"] == "iiwa"
-    assert SUMMARY_KEYS <= set(s["training"]) and SUMMARY_KEYS <= set(s["iiwa"])
+    for key in ("success_rate_training", "success_rate_iiwa", "gap", "paired"):
+        assert key in s
+    assert s["training"]["sim"] == "training" and s["iiwa"]["sim"] == "iiwa" and s["hifi"]["sim"] == "hifi"
+    for world in ("training", "hifi", "iiwa"):
+        assert SUMMARY_KEYS <= set(s[world]) and "per_property_bias" in s[world]
     assert s["gap"] == pytest.approx(s["success_rate_training"] - s["success_rate_iiwa"])
-    assert sum(s["paired"].values()) == 1
+    assert s["gap_hifi"] == pytest.approx(s["success_rate_training"] - s["success_rate_hifi"])
+    assert sum(s["paired"].values()) == 1 and sum(s["paired_hifi"].values()) == 1
+    assert set(s["paired_hifi"]) == {"both", "training_only", "hifi_only", "neither"}
     # the arm's worst joint speed against the data sheet, from the iiwa episodes' records
     assert s["iiwa_joint_speed_max_ratio"] == s["iiwa"]["iiwa_joint_speed_max_ratio"]
     assert 0.0 < s["iiwa_joint_speed_max_ratio"] <= 1.0
+
+
+def test_sim2sim_worlds_flag(deploy_folders, capsys):
+    err = main_error(
+        capsys, "sim2sim", "--sims", "training,mujoco", "--checkpoints", deploy_folders["striking"]
+    )
+    assert "--sims" in err and "mujoco" in err
+    err = main_error(capsys, "sim2sim", "--sims", "hifi,iiwa", "--checkpoints", deploy_folders["striking"])
+    assert "name training" in err
+
+
+def test_hifi_world_runs_the_same_objects_in_the_hydroelastic_scene(deploy_folders):
+    from drake_pns.bundle import load_bundle
+    from drake_pns.envs.drake_env import ManipulationEnv
+    from drake_pns.evaluation import episode_env_config, evaluate_one_shot, run_episodes
+
+    bundle = load_bundle(deploy_folders["striking"], "striking")
+    env = ManipulationEnv(episode_env_config("striking", 0.5, 2, bundle.physics), fidelity="hifi")
+    assert env.sim.fidelity == "hifi" and env.sim.free and env.sim.time_step == pytest.approx(0.002)
+    training = run_episodes(bundle, episodes=2, seed=11, workers=1, task_horizon_steps=2)
+    summary, hifi = evaluate_one_shot(
+        bundle, episodes=2, seed=11, workers=1, task_horizon_steps=2, fidelity="hifi"
+    )
+    assert summary["sim"] == "hifi" and summary["episodes"] == 2
+    for a, b in zip(training, hifi):
+        assert a.true_properties == b.true_properties
+    # the two worlds' physics differ: the same policies on the same objects do not end alike
+    assert [a.final_object_xy for a in training] != [b.final_object_xy for b in hifi]
 
 
 def test_episode_i_draws_the_same_properties_as_the_training_evaluation(deploy_folders):

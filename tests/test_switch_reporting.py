@@ -193,3 +193,12 @@ def test_a_time_cap_shorter_than_one_control_step_is_a_bundle_error(folder, cap)
     manifest["time_cap_s"] = 1 / 24
     path.write_text(json.dumps(manifest))
     assert load_bundle(folder, "striking").time_cap_s == pytest.approx(1 / 24)
+
+
+def test_per_property_bias_is_the_signed_mean_error_at_the_switch():
+    recs = [record(1.0, switching.BY_UNCERTAINTY, error_normalised=e) for e in (0.1, 0.1, -0.05)]
+    s = summarize(recs, "striking")
+    half = 0.5 * (PSET.high - PSET.low)  # physical units per normalised unit
+    for j, name in enumerate(PSET.names):
+        assert s["per_property_bias"][name] == pytest.approx((0.1 + 0.1 - 0.05) / 3 * half[j])
+        assert s["per_property_rmse"][name] > abs(s["per_property_bias"][name])
