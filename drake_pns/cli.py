@@ -367,6 +367,10 @@ def cmd_evaluate(args):
         bar.n = done
         bar.refresh()
 
+    if args.privileged and args.sim == "iiwa":
+        bar.close()
+        print("pns: error: --privileged runs in the training or hifi world, not on the iiwa", file=sys.stderr)
+        return 2
     if args.sim in ("training", "hifi"):
         summary, records = evaluate_one_shot(
             bundle,
@@ -375,6 +379,7 @@ def cmd_evaluate(args):
             workers=args.workers,
             progress=progress,
             fidelity=args.sim,
+            privileged=args.privileged,
         )
     else:
         from drake_pns.deploy.evaluate import evaluate_deployed
@@ -591,6 +596,11 @@ def build_parser():
         "scene at 2 ms with the same pusher (the physics gap without the arm); iiwa: the deployed iiwa diagram",
     )
     v.add_argument("--workers", type=int, default=0, help="0 = one per core")
+    v.add_argument(
+        "--privileged",
+        action="store_true",
+        help="the task policy alone on the true properties (no exploration, no estimate); same JSON keys",
+    )
     v.add_argument("--records", help="write every episode's record (JSON) to this file")
     v.add_argument(
         "--json", action="store_true", help="print the summary as one JSON object as the last line"

@@ -61,13 +61,35 @@ def _t(x):
     return torch.as_tensor(np.asarray(x, dtype=np.float32))[None]
 
 
+class _Privileged:
+    """A switcher already in task mode at t = 0 with the true properties latched (privileged
+    evaluation: the task policy alone, no exploration, no estimate)."""
+
+    mode = switching.TASK
+    reason = None
+    switch_time = 0.0
+
+    def __init__(self, truth_normalised):
+        self.estimate = np.asarray(truth_normalised, dtype=float)
+
+
 def one_shot_episode(
-    env, bundle, rng, *, properties=None, switch_step=None, record_trace=False, task_horizon_steps=None
+    env,
+    bundle,
+    rng,
+    *,
+    properties=None,
+    switch_step=None,
+    record_trace=False,
+    task_horizon_steps=None,
+    privileged=False,
 ):
     """Run one episode on `env` (a ManipulationEnv in task mode whose own horizon is at least the
     time cap plus the task horizon, see ``episode_env_config``). switch_step: force the switch
     at that control step (threshold stage); None: the switch rule with the bundle's thresholds
     and time cap. task_horizon_steps: steps of the task phase (default: the task's 300).
+    privileged: no exploration; the task policy acts from step 0 on the true properties (the
+    record's estimate is the truth, its switch reason None, its exploration time 0).
     Returns an EpisodeRecord."""
     pset = property_set(bundle.task)
     dt = env.control_dt
@@ -80,7 +102,9 @@ def one_shot_episode(
     stack = hist.reset(_t(obs))
     hidden = bundle.exploration_policy.initial_hidden(1)
     est_state = bundle.estimator.initial_state(1)
-    if switch_step is None:
+    if privileged:
+        switcher = _Privileged(pset.normalize(truth))
+    elif switch_step is None:
         switcher = switching.Switcher(
             bundle.uncertainty_thresholds, bundle.time_cap_s, bundle.min_exploration_time_s
         )
@@ -154,13 +178,13 @@ def episode_env_config(task, time_cap_s, task_horizon_steps, physics=None):
     return (physics or PhysicsConfig()).apply(env)
 
 
-def _init_worker(bundle, env_config, task_horizon_steps, fidelity="training"):
+def _init_worker(bundle, env_config, task_horizon_steps, fidelity="training", privileged=False):
     from drake_pns.envs.drake_env import ManipulationEnv
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     torch.set_num_threads(1)
     env = ManipulationEnv(env_config, fidelity=fidelity)
-    _WORKER.update(bundle=bundle, env=env, horizon=task_horizon_steps)
+    _WORKER.update(bundle=bundle, env=env, horizon=task_horizon_steps, privileged=privileged)
 
 
 def _run_one(job):
@@ -173,6 +197,7 @@ def _run_one(job):
         switch_step=switch_step,
         record_trace=record_trace,
         task_horizon_steps=_WORKER["horizon"],
+        privileged=_WORKER["privileged"],
     )
 
 
@@ -187,13 +212,15 @@ def run_episodes(
     progress=None,
     task_horizon_steps=0,
     fidelity="training",
+    privileged=False,
 ):
     """`episodes` one-shot episodes (episode i draws everything from default_rng([seed, i]), so
     results do not depend on the worker count, and the same seed gives the same objects in
     either world). switch_steps: per-episode forced switch step or None; task_horizon_steps: 0 =
     the task's 300; fidelity: "training" (the bundle's training physics) or "hifi" (the
     hydroelastic free-object scene at 2 ms with the same pusher and command path: the physics
-    gap without the arm). Returns a list of EpisodeRecord in episode order."""
+    gap without the arm); privileged: the task policy alone on the true properties
+    (one_shot_episode). Returns a list of EpisodeRecord in episode order."""
     horizon = task_horizon_steps or get_task(bundle.task).layout.horizon_steps
     env_config = episode_env_config(bundle.task, bundle.time_cap_s, horizon, bundle.physics)
     jobs = [
@@ -204,7 +231,7 @@ def run_episodes(
         _run_one,
         jobs,
         initializer=_init_worker,
-        initargs=(bundle, env_config, horizon, fidelity),
+        initargs=(bundle, env_config, horizon, fidelity, privileged),
         workers=workers,
         progress=progress,
         chunksize=4,
@@ -340,11 +367,19 @@ def exploration_time_by_property(records, task, bins=5):
 
 
 def evaluate_one_shot(
-    bundle, *, episodes, seed, workers=0, progress=None, task_horizon_steps=0, fidelity="training"
+    bundle,
+    *,
+    episodes,
+    seed,
+    workers=0,
+    progress=None,
+    task_horizon_steps=0,
+    fidelity="training",
+    privileged=False,
 ):
     """Rule-switched one-shot episodes in the training simulator (or, fidelity "hifi", the
     hydroelastic scene with the same pusher: see run_episodes) -> (summary dict, records); the
-    summary's "sim" is the fidelity."""
+    summary's "sim" is the fidelity, its "privileged" the flag."""
     t0 = time.perf_counter()
     records = run_episodes(
         bundle,
@@ -354,8 +389,11 @@ def evaluate_one_shot(
         progress=progress,
         task_horizon_steps=task_horizon_steps,
         fidelity=fidelity,
+        privileged=privileged,
     )
-    return summarize_bundle(records, bundle, fidelity, time.perf_counter() - t0), records
+    summary = summarize_bundle(records, bundle, fidelity, time.perf_counter() - t0)
+    summary["privileged"] = bool(privileged)
+    return summary, records
 
 
 def summarize_bundle(records, bundle, sim, wall_s):

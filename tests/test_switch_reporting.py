@@ -202,3 +202,25 @@ def test_per_property_bias_is_the_signed_mean_error_at_the_switch():
     for j, name in enumerate(PSET.names):
         assert s["per_property_bias"][name] == pytest.approx((0.1 + 0.1 - 0.05) / 3 * half[j])
         assert s["per_property_rmse"][name] > abs(s["per_property_bias"][name])
+
+
+def test_privileged_evaluation_runs_the_task_policy_on_the_truth(deploy_folders, capsys):
+    from drake_pns.bundle import load_bundle
+    from drake_pns.cli import main
+    from drake_pns.evaluation import evaluate_one_shot, run_episodes
+
+    bundle = load_bundle(deploy_folders["striking"], "striking")
+    summary, recs = evaluate_one_shot(
+        bundle, episodes=2, seed=3, workers=1, task_horizon_steps=3, privileged=True
+    )
+    normal = run_episodes(bundle, episodes=2, seed=3, workers=1, task_horizon_steps=3)
+    assert summary["privileged"] is True and sum(summary["switch_decided_by"].values()) == 0
+    for r, n in zip(recs, normal):
+        assert r.true_properties == n.true_properties  # the same objects
+        assert r.estimated_properties == pytest.approx(r.true_properties)
+        assert r.switch_time_s == 0.0 and r.switch_reason is None and r.steps == 3
+        assert n.steps > 3  # the normal episode explored first (cap 0.5 s)
+    assert all(abs(v) < 1e-9 for v in summary["per_property_bias"].values())
+    args = ["evaluate", "--checkpoints", str(deploy_folders["striking"]), "--episodes", "1"]
+    assert main([*args, "--privileged", "--sim", "iiwa"]) == 2
+    assert "--privileged runs in the training or hifi world" in capsys.readouterr().err
