@@ -92,6 +92,13 @@ def test_every_stage_resume_and_deploy_folder(tmp_path, half_succeed):
     assert (
         report["exploration"]["refit_env_steps"] == 0 and report["task_policy"]["warm_start_env_steps"] == 0
     )
+    tp = report["task_policy"]
+    assert tp["warm_start_eval_success"] is None  # this tiny run has no warm start
+    if tp["eval_curve"]:
+        assert max(c[2] for c in tp["eval_curve"]) == tp["best_eval_success"]
+        assert tp["best_update"] in [c[0] for c in tp["eval_curve"]]
+    else:  # this tiny run evaluates nothing: best.pt is the last one
+        assert tp["best_update"] is None and tp["best_eval_success"] == -1.0
     on_disk = json.loads((tmp_path / "training_report.json").read_text())
     assert on_disk["total_env_steps"] == sum(s["env_steps"] for s in report.values())
     assert half_succeed["n"] == 6

@@ -88,3 +88,19 @@ def test_sensitivity_stage_counts_every_property_and_level(tmp_path):
     )
     assert [d.name for d in data] == list(STRIKING.names)
     assert all(list(d.trials) == [1, 1] for d in data)
+
+
+def test_eval_summary_names_the_update_best_pt_comes_from():
+    from drake_pns.training.task_policy import _State, eval_summary
+
+    state = _State(best_eval=0.6, warm_start={"held_out_success_rate": 0.5})
+    for update, rate in ((0, 0.5), (5, 0.6), (10, 0.6), (15, 0.55)):
+        state.history.append({"update": update, "env_steps": 100 * update, "success_rate": rate})
+    s = eval_summary(state)
+    assert s["warm_start_eval_success"] == 0.5 and s["best_eval_success"] == 0.6
+    assert s["best_update"] == 5  # the first to reach 0.6: a tie does not rewrite best.pt
+    assert s["eval_curve"][1] == [5, 500, 0.6] and len(s["eval_curve"]) == 4
+    only_warm = _State(best_eval=0.5, warm_start={"held_out_success_rate": 0.5})
+    only_warm.history.append({"update": 0, "env_steps": 0, "success_rate": 0.5})
+    assert eval_summary(only_warm)["best_update"] == 0  # PPO never beat the warm start
+    assert eval_summary(_State())["warm_start_eval_success"] is None

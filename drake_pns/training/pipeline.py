@@ -270,7 +270,10 @@ def _stage_task_policy(cfg, run_dir, *, resume, log, workers, progress):
         "warm_start_env_steps": int(summary["warm_start_env_steps"]),
         "warm_start": summary["warm_start"],
         "wall_s": summary["wall_s"],
-        "best_eval_success": summary["best_eval_success"],
+        **{
+            k: summary[k]
+            for k in ("warm_start_eval_success", "best_eval_success", "best_update", "eval_curve")
+        },
         "outputs": [str(out / "best.pt")],
     }
 

@@ -237,7 +237,27 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
         "warm_start": state.warm_start,
         "wall_s": state.wall_s,
         "updates": state.update,
+        **eval_summary(state),
+    }
+
+
+def eval_summary(state):
+    """What the held-out evaluations say (training_report.json keys): warm_start_eval_success
+    (the expert warm start's held-out success, None without a warm start), best_eval_success,
+    best_update (the PPO update best.pt comes from: 0 = the warm start itself; None before any
+    evaluation) and eval_curve ([update, env_steps, success_rate] per evaluation)."""
+    best_update = None
+    best = -1.0
+    for h in state.history:  # best.pt is written when an evaluation strictly beats the best
+        if h["success_rate"] > best:
+            best, best_update = h["success_rate"], h["update"]
+    return {
+        "warm_start_eval_success": None
+        if not state.warm_start
+        else state.warm_start.get("held_out_success_rate"),
         "best_eval_success": state.best_eval,
+        "best_update": best_update,
+        "eval_curve": [[h["update"], h["env_steps"], h["success_rate"]] for h in state.history],
     }
 
 
