@@ -85,6 +85,17 @@ class EnvConfig:
     """Exploration box in +x (towards the target) [m]; 0 = exploration_max_displacement (a
     symmetric box). A longer forward reach leaves room for a poke that lets the object slide
     freely."""
+    exploration_start_probability: float = 0.0
+    """Task mode (training): the fraction of episodes that begin where the canonical probe
+    (envs/scripted.ProbePolicy: the poke the exploration policy is warm-started to imitate)
+    leaves the scene after a uniformly drawn number of control steps in [0,
+    exploration_start_max_s]: the object possibly still sliding or spinning, the pusher where
+    the probe put it. The paper trains the task policy from randomised starts "to enable safe
+    task execution in scenes perturbed by exploration"; this draws them from what exploration
+    does. The probe's steps are simulated before the episode begins (no reward, not in its
+    horizon). Needs one plant per environment (the free object's default)."""
+    exploration_start_max_s: float = 2.5
+    """Longest probe before an exploration start [s] (the exploration time cap)."""
     object_joint: str = "planar"
     """Training scene's object (scene/training.py, docs/PHYSICS.md): 'planar' (z prismatic +
     planar joints: no roll or pitch, contact loads shared equally by its feet whatever the CoM)
@@ -114,6 +125,14 @@ class EnvConfig:
             raise ConfigError(
                 f"EnvConfig.time_step must be 0 (default) or divide 1/{CONTROL_HZ:g} s into whole steps, "
                 f"got {self.time_step} s"
+            )
+        if not 0.0 <= self.exploration_start_probability <= 1.0:
+            raise ConfigError(
+                f"EnvConfig.exploration_start_probability must lie in [0, 1], got {self.exploration_start_probability}"
+            )
+        if self.exploration_start_max_s < 0:
+            raise ConfigError(
+                f"EnvConfig.exploration_start_max_s must be >= 0, got {self.exploration_start_max_s}"
             )
         if self.exploration_max_forward < 0:
             raise ConfigError(
@@ -162,6 +181,11 @@ class VecEnvConfig:
             raise ConfigError(f"VecEnvConfig.num_envs must be >= 1, got {self.num_envs}")
         if self.num_workers < 0:
             raise ConfigError(f"VecEnvConfig.num_workers must be >= 0, got {self.num_workers}")
+        if self.env.exploration_start_probability > 0 and plant_copies(self) > 1:
+            raise ConfigError(
+                "VecEnvConfig: env.exploration_start_probability > 0 simulates a probe at reset, which needs "
+                f"one plant per environment (envs_per_plant: 1), not {plant_copies(self)}"
+            )
 
 
 PLANT_COPIES = {"planar": 4, "free": 1}

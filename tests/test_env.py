@@ -1,5 +1,7 @@
 """The single-environment contract: shapes, seeding, noise statistics, termination, success."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -185,3 +187,52 @@ def test_exploration_step_reward_is_the_true_state_slide_signal():
         if r.terminated:
             break
     assert max(rewards) > 0.3 and not r.failure
+
+
+def _probe_from_rest(env, rng, properties, steps):
+    """A plain start with `properties`, then the canonical probe for `steps` steps -> object pose."""
+    from drake_pns.envs.observation import true_observation
+    from drake_pns.envs.scripted import ProbePolicy
+
+    env.reset(rng, properties=properties)
+    probe = ProbePolicy("striking", 1, env.control_dt)
+    probe.resample(rng, true_observation(env.sim.object_pose(), env.sim.pusher_xy())[None], np.array([True]))
+    for _ in range(steps):
+        env.apply_action(probe()[0])
+        env.sim.advance(env.control_dt)
+    return env.sim.object_pose()
+
+
+def test_exploration_starts_begin_where_the_probe_leaves_the_object():
+    base = EnvConfig(task="striking", object_joint="free", observation_noise=False)
+    env = ManipulationEnv(replace(base, exploration_start_probability=1.0, exploration_start_max_s=1.0))
+    plain = ManipulationEnv(base)
+    rng = np.random.default_rng(4)
+    seen = []
+    for _ in range(6):
+        env.reset(rng)
+        k = env.exploration_start_steps
+        assert 0 <= k <= 24 and env.steps == 0
+        pose, vel = env.sim.object_pose(), env.sim.object_velocity()
+        seen.append((k, np.hypot(*pose[:2] - np.array(layout.STRIKING.object_start)), np.hypot(*vel[:2])))
+        # the same object probed from rest for k steps is where the episode starts
+        np.testing.assert_allclose(
+            _probe_from_rest(plain, np.random.default_rng(0), env.properties, k), pose, atol=1e-9
+        )
+    assert len({k for k, _, _ in seen}) > 2  # drawn, not fixed
+    assert any(d > 0.005 for _, d, _ in seen)  # some starts moved by the probe
+    assert any(v > 0.01 for _, _, v in seen)  # and some still moving
+    plain.reset(rng)
+    assert plain.exploration_start_steps == 0 and np.hypot(*plain.sim.object_velocity()[:2]) == 0.0
+
+
+def test_exploration_starts_need_one_plant_per_environment():
+    from drake_pns.config import ConfigError, VecEnvConfig
+
+    env = EnvConfig(task="striking", exploration_start_probability=0.5)
+    with pytest.raises(ConfigError, match="one plant per environment"):
+        VecEnvConfig(env=env)  # planar: 4 copies per plant by default
+    VecEnvConfig(env=env, envs_per_plant=1)
+    VecEnvConfig(env=replace(env, object_joint="free"))
+    with pytest.raises(ConfigError, match="exploration_start_probability must lie in"):
+        EnvConfig(exploration_start_probability=1.5)

@@ -15,6 +15,7 @@ from drake_pns.config import EnvConfig
 from drake_pns.envs import task_rules
 from drake_pns.envs.base import Env, StepResult
 from drake_pns.envs.observation import OBS_DIM, ObservationNoise, true_observation
+from drake_pns.envs.scripted import ProbePolicy
 from drake_pns.scene.arm_response import ArmResponse
 from drake_pns.scene.sim import SceneSim, SimulationDiverged
 from drake_pns.tasks import get_task
@@ -102,7 +103,37 @@ class ManipulationEnv(Env):
             self._arm.reset()
         self.steps = 0
         self._moved, self._rest_steps = False, 0
+        self.exploration_start_steps = 0
+        p = cfg.exploration_start_probability
+        if cfg.mode == "task" and p > 0 and rng.uniform() < p:
+            self._exploration_start(rng, props, obj, pusher)
         return self.observe()
+
+    def _exploration_start(self, rng, props, obj, pusher):
+        """EnvConfig.exploration_start_probability: run the canonical probe for a uniformly drawn
+        number of steps; the episode starts from where it leaves the scene (step 0, the start
+        position for the progress terms there). A probe that diverges is dropped (plain start)."""
+        if not self._owns_sim:
+            raise RuntimeError("an exploration start needs the environment's own plant (envs_per_plant 1)")
+        steps = int(rng.integers(0, self._task.control_steps(self.config.exploration_start_max_s) + 1))
+        probe = ProbePolicy(self._task, 1, self.control_dt)
+        first = true_observation(self.sim.object_pose(), self.sim.pusher_xy())
+        probe.resample(rng, first[None], np.array([True]))
+        try:
+            for _ in range(steps):
+                self.apply_action(probe()[0])
+                self.sim.advance(self.control_dt)
+        except SimulationDiverged as err:
+            log.warning("%s exploration start diverged (%s); the episode starts at rest", self.task, err)
+            self.sim.reset(props, obj, pusher)
+            steps = 0
+        if self._check_tip and self.sim.object_tilt_deg() > TIPPED_TILT_DEG:  # rare: start afresh
+            self.sim.reset(props, obj, pusher)
+            steps = 0
+        pose = self.sim.object_pose()
+        self._start_xy = self._previous_xy = (float(pose[0]), float(pose[1]))
+        self.steps = 0
+        self.exploration_start_steps = steps
 
     def observe(self):
         obs = true_observation(self.sim.object_pose(), self.sim.pusher_xy())
