@@ -24,6 +24,8 @@ task_policy:
       mode: task
       exploration_max_displacement: 0.06
       exploration_max_forward: 0.0
+      exploration_start_probability: 0.0
+      exploration_start_max_s: 2.5
       object_joint: planar
       arm_response: false
       time_step: 0.0
@@ -96,6 +98,8 @@ exploration:
       mode: exploration
       exploration_max_displacement: 0.06
       exploration_max_forward: 0.15
+      exploration_start_probability: 0.0
+      exploration_start_max_s: 2.5
       object_joint: planar
       arm_response: false
       time_step: 0.0
