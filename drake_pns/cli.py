@@ -12,6 +12,31 @@ def _print_json(obj):
     print(json.dumps(obj, default=float))
 
 
+def _backend(args):
+    """The --backend / --ray-address pair -> drake_pns.parallel.Backend (BackendError when Ray
+    is asked for and missing; an unreachable address fails when the episodes start)."""
+    from drake_pns.parallel import Backend, check_address, import_ray
+
+    backend = Backend(args.backend, args.ray_address)
+    if backend.kind == "ray":
+        import_ray()
+        check_address(backend.address)
+    return backend
+
+
+def _add_backend_flags(parser):
+    parser.add_argument(
+        "--backend",
+        choices=["local", "ray"],
+        default="local",
+        help="where the episodes run: this machine's processes (default) or a Ray cluster (pip install -e '.[ray]')",
+    )
+    parser.add_argument(
+        "--ray-address",
+        help="with --backend ray: the cluster (host:port or 'auto'; default a local Ray instance)",
+    )
+
+
 def _seconds(text):
     """A time [s] given as a number or a fraction such as 1/144."""
     num, _, den = text.partition("/")
@@ -190,6 +215,7 @@ def cmd_sim2sim(args):
     except DemoError as err:
         print(f"pns: error: {err}", file=sys.stderr)
         return 2
+    backend = _backend(args)
     worlds = [w.strip() for w in args.sims.split(",") if w.strip()]
     unknown = [w for w in worlds if w not in SIM2SIM_WORLDS]
     if unknown or "training" not in worlds or len(set(worlds)) < 2:
@@ -213,7 +239,13 @@ def cmd_sim2sim(args):
             bar.refresh()
 
         summaries[sim], records[sim] = evaluate(
-            bundle, episodes=args.episodes, seed=args.seed, workers=args.workers, progress=progress, **extra
+            bundle,
+            episodes=args.episodes,
+            seed=args.seed,
+            workers=args.workers,
+            progress=progress,
+            backend=backend,
+            **extra,
         )
         bar.close()
     result = sim2sim_result(args, bundle, summaries, records)
@@ -358,6 +390,7 @@ def cmd_evaluate(args):
 
     folder = Path(args.checkpoints) if args.checkpoints else shipped_checkpoints(args.task)
     bundle = load_bundle(folder, args.task)
+    backend = _backend(args)
     if args.episodes < 1:
         print("pns: error: --episodes must be >= 1", file=sys.stderr)
         return 2
@@ -380,12 +413,18 @@ def cmd_evaluate(args):
             progress=progress,
             fidelity=args.sim,
             privileged=args.privileged,
+            backend=backend,
         )
     else:
         from drake_pns.deploy.evaluate import evaluate_deployed
 
         summary, records = evaluate_deployed(
-            bundle, episodes=args.episodes, seed=args.seed, workers=args.workers, progress=progress
+            bundle,
+            episodes=args.episodes,
+            seed=args.seed,
+            workers=args.workers,
+            progress=progress,
+            backend=backend,
         )
     bar.close()
     summary = {**summary, "seed": args.seed, "checkpoints": str(folder)}
@@ -602,6 +641,7 @@ def build_parser():
         help="the task policy alone on the true properties (no exploration, no estimate); same JSON keys",
     )
     v.add_argument("--records", help="write every episode's record (JSON) to this file")
+    _add_backend_flags(v)
     v.add_argument(
         "--json", action="store_true", help="print the summary as one JSON object as the last line"
     )
@@ -647,6 +687,7 @@ def build_parser():
         "sim2sim",
         help="the same one-shot episodes in the training simulator, the hydroelastic scene and on the iiwa",
     )
+    _add_backend_flags(c)
     c.add_argument(
         "--sims",
         default="training,hifi,iiwa",
@@ -672,6 +713,7 @@ def main(argv=None):
     args = build_parser().parse_args(argv)
     from drake_pns.config import ConfigError
     from drake_pns.learning.checkpoints import CheckpointError
+    from drake_pns.parallel import BackendError
     from drake_pns.properties import PropertyError
     from drake_pns.scene.models import ModelFileError
     from drake_pns.scene.restitution import CalibrationError
@@ -688,6 +730,7 @@ def main(argv=None):
         GraphvizMissingError,
         CheckpointError,
         PipelineError,
+        BackendError,
     ) as err:
         print(f"pns: error: {err}", file=sys.stderr)
         return 2

@@ -20,7 +20,6 @@ A diverging simulation ends the episode as a failure (``diverged`` set).
 """
 
 import math
-import multiprocessing as mp
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -31,6 +30,7 @@ import torch
 from drake_pns import switching
 from drake_pns.envs import task_rules
 from drake_pns.learning.networks import ObservationHistory
+from drake_pns.parallel import LOCAL, run_parallel
 from drake_pns.properties import property_set
 from drake_pns.sensitivity import wilson_interval
 from drake_pns.tasks import get_task
@@ -213,6 +213,7 @@ def run_episodes(
     task_horizon_steps=0,
     fidelity="training",
     privileged=False,
+    backend=LOCAL,
 ):
     """`episodes` one-shot episodes (episode i draws everything from default_rng([seed, i]), so
     results do not depend on the worker count, and the same seed gives the same objects in
@@ -220,7 +221,8 @@ def run_episodes(
     the task's 300; fidelity: "training" (the bundle's training physics) or "hifi" (the
     hydroelastic free-object scene at 2 ms with the same pusher and command path: the physics
     gap without the arm); privileged: the task policy alone on the true properties
-    (one_shot_episode). Returns a list of EpisodeRecord in episode order."""
+    (one_shot_episode); backend: where the episodes run (drake_pns.parallel). Returns a list of
+    EpisodeRecord in episode order."""
     horizon = task_horizon_steps or get_task(bundle.task).layout.horizon_steps
     env_config = episode_env_config(bundle.task, bundle.time_cap_s, horizon, bundle.physics)
     jobs = [
@@ -232,32 +234,11 @@ def run_episodes(
         jobs,
         initializer=_init_worker,
         initargs=(bundle, env_config, horizon, fidelity, privileged),
+        backend=backend,
         workers=workers,
         progress=progress,
         chunksize=4,
     )
-
-
-def run_parallel(run_one, jobs, *, initializer, initargs, workers=0, progress=None, chunksize=1):
-    """[run_one(job) for job in jobs], in order: in this process for one worker (after
-    initializer(*initargs)), else in a pool of spawned processes that each call
-    initializer(*initargs) once. workers: 0 = one per core, never more than the jobs;
-    progress(done, total) after each job. Used by the training-simulator and iiwa evaluations."""
-    workers = min(workers or os.cpu_count() or 1, len(jobs))
-    if workers <= 1:
-        initializer(*initargs)
-        return _collect(map(run_one, jobs), len(jobs), progress)
-    with mp.get_context("spawn").Pool(workers, initializer=initializer, initargs=initargs) as pool:
-        return _collect(pool.imap(run_one, jobs, chunksize=chunksize), len(jobs), progress)
-
-
-def _collect(results, total, progress):
-    out = []
-    for rec in results:
-        out.append(rec)
-        if progress:
-            progress(len(out), total)
-    return out
 
 
 def summarize(records, task, sim="training", wall_s=None, *, error_thresholds=None, min_time_s=0.0):
@@ -376,6 +357,7 @@ def evaluate_one_shot(
     task_horizon_steps=0,
     fidelity="training",
     privileged=False,
+    backend=LOCAL,
 ):
     """Rule-switched one-shot episodes in the training simulator (or, fidelity "hifi", the
     hydroelastic scene with the same pusher: see run_episodes) -> (summary dict, records); the
@@ -390,6 +372,7 @@ def evaluate_one_shot(
         task_horizon_steps=task_horizon_steps,
         fidelity=fidelity,
         privileged=privileged,
+        backend=backend,
     )
     summary = summarize_bundle(records, bundle, fidelity, time.perf_counter() - t0)
     summary["privileged"] = bool(privileged)

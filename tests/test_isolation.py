@@ -42,6 +42,7 @@ PLAIN = [
     "drake_pns.scene.frames",
     "drake_pns.tasks",
     "drake_pns.plotting",
+    "drake_pns.parallel",
 ]
 MEETING = ["drake_pns.envs.vec_env"]
 """Where Drake and torch meet, besides the rooms above them (bundle, evaluation, deploy,

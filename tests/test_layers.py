@@ -29,6 +29,7 @@ LAYERS = (
             "switching",
             "plotting",
             "tasks",
+            "parallel",
         ),
     ),
     ("scene", ("scene",)),  # Drake models and builders

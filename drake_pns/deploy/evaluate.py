@@ -19,7 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drake_pns.evaluation import EpisodeRecord, run_parallel, summarize_bundle
+from drake_pns.evaluation import EpisodeRecord, summarize_bundle
+from drake_pns.parallel import LOCAL, run_parallel
 from drake_pns.properties import property_set
 
 DEFAULT_MAX_TIME_S = None
@@ -103,10 +104,12 @@ def _run_one(job):
     return record_from_result(deployed.task, result, noise_seed)
 
 
-def run_deployed_episodes(bundle, *, episodes, seed, workers=0, progress=None, max_time_s=None):
+def run_deployed_episodes(
+    bundle, *, episodes, seed, workers=0, progress=None, max_time_s=None, backend=LOCAL
+):
     """`episodes` one-shot episodes in the deployed diagram -> DeployedEpisodeRecords in
     episode order. workers: processes (0 = one per core; 1 = in this process);
-    progress(done, total) after each episode."""
+    progress(done, total) after each episode; backend: drake_pns.parallel."""
     max_time_s = DEFAULT_MAX_TIME_S if max_time_s is None else max_time_s
     jobs = [(seed, i) for i in range(episodes)]
     # one episode is seconds: no chunking
@@ -116,17 +119,24 @@ def run_deployed_episodes(bundle, *, episodes, seed, workers=0, progress=None, m
         initializer=_init_worker,
         initargs=(bundle, max_time_s),
         workers=workers,
+        backend=backend,
         progress=progress,
     )
 
 
-def evaluate_deployed(bundle, *, episodes, seed, workers=0, progress=None, max_time_s=None):
+def evaluate_deployed(bundle, *, episodes, seed, workers=0, progress=None, max_time_s=None, backend=LOCAL):
     """Rule-switched one-shot episodes in the deployed iiwa diagram -> (summary, records): the
     ``pns evaluate --json`` keys with sim "iiwa", plus ``realtime_factor_mean`` (mean over the
     episodes of simulated / wall time), ``sim_time_s_mean`` [s] and arm_summary's keys."""
     t0 = time.perf_counter()
     records = run_deployed_episodes(
-        bundle, episodes=episodes, seed=seed, workers=workers, progress=progress, max_time_s=max_time_s
+        bundle,
+        episodes=episodes,
+        seed=seed,
+        workers=workers,
+        progress=progress,
+        max_time_s=max_time_s,
+        backend=backend,
     )
     summary = summarize_bundle(records, bundle, "iiwa", time.perf_counter() - t0)
     finite = [r.realtime_factor for r in records if math.isfinite(r.realtime_factor)]
