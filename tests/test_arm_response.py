@@ -134,3 +134,16 @@ def test_training_pusher_with_arm_response_moves_as_the_filter_says():
     expected = model.step([[1.2, 0.0]], [[-0.12, 0.0]])[0, 0] / 24.0  # mean velocity x period [m]
     assert x_travel[False] == pytest.approx(1.2 / 24.0, rel=0.1)
     assert x_travel[True] == pytest.approx(expected, rel=0.1) and x_travel[True] < 0.8 * x_travel[False]
+
+
+def test_the_one_environment_filter_matches_the_vectorised_one():
+    from drake_pns.scene.arm_response import ArmResponse
+
+    response = ArmResponse.load()
+    rng = np.random.default_rng(3)
+    one, many = response.filter(1), response.filter(2)
+    for _ in range(40):
+        v = rng.uniform(-1.2, 1.2, size=(2, 2)) * (rng.uniform() < 0.8)
+        p = rng.uniform([-0.3, -0.2], [0.15, 0.2], size=(2, 2))
+        np.testing.assert_allclose(one.step(v[:1], p[:1]), many.step(v, p)[:1], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(one.velocity, many.velocity[:1], rtol=0, atol=1e-12)

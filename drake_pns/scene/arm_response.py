@@ -119,13 +119,18 @@ class ArmResponse:
         p_xy, v_cmd = np.atleast_2d(p_xy), np.atleast_2d(v_cmd)
         w = np.abs(v_cmd) / np.maximum(np.abs(v_cmd).sum(axis=1, keepdims=True), 1e-12)
         w[np.abs(v_cmd).sum(axis=1) == 0.0] = (1.0, 0.0)
+        # only the directions some command points along (all four for a mixed batch)
+        needed = {"+x" if x >= 0.0 else "-x" for x in v_cmd[:, 0]} | {
+            "+y" if y >= 0.0 else "-y" for y in v_cmd[:, 1]
+        }
+        zeros = np.zeros(len(p_xy))
         out = []
         for key in ("delay", "speed_ceiling", "acceleration"):
             look = self._ceiling if key == "speed_ceiling" else None
             vals = {}
             for d in DIRECTIONS:
                 lane = p_xy[:, 1] if d[1] == "x" else p_xy[:, 0]
-                vals[d] = look(d, p_xy) if look else self._table(key, d, lane)
+                vals[d] = (look(d, p_xy) if look else self._table(key, d, lane)) if d in needed else zeros
             x_val = np.where(v_cmd[:, 0] >= 0.0, vals["+x"], vals["-x"])
             y_val = np.where(v_cmd[:, 1] >= 0.0, vals["+y"], vals["-y"])
             out.append(w[:, 0] * x_val + w[:, 1] * y_val)
@@ -166,6 +171,8 @@ class ArmResponseFilter:
 
     def step(self, v_cmd, p_xy):
         v_cmd = np.atleast_2d(np.asarray(v_cmd, dtype=float))
+        if v_cmd.shape[0] == 1 and self.velocity.shape[0] == 1:
+            return self._step_one(v_cmd[0], np.atleast_2d(p_xy)[0])
         delay, ceiling, accel = self.response.limits(p_xy, v_cmd)
         h = self.dt / self.substeps
         mean = np.zeros_like(self.velocity)
@@ -180,3 +187,26 @@ class ArmResponseFilter:
             mean += self.velocity / self.substeps
         self.previous = v_cmd.copy()
         return mean
+
+    def _step_one(self, v_cmd, p_xy):
+        """`step` for one environment in plain floats: the same arithmetic without numpy's
+        per-call overhead (the vectorised loop on (1, 2) arrays cost as much as the Drake step of
+        a free puck at 1/168 s; measured in docs/PHYSICS.md)."""
+        delay, ceiling, accel = (float(x[0]) for x in self.response.limits(p_xy[None], v_cmd[None]))
+        cx, cy = float(v_cmd[0]), float(v_cmd[1])
+        px, py = float(self.previous[0, 0]), float(self.previous[0, 1])
+        vx, vy = float(self.velocity[0, 0]), float(self.velocity[0, 1])
+        h = self.dt / self.substeps
+        step_max = accel * h
+        mx = my = 0.0
+        for i in range(self.substeps):
+            tx, ty = (px, py) if (i + 0.5) * h < delay else (cx, cy)
+            scale = min(1.0, ceiling / max(math.hypot(tx, ty), 1e-12))
+            dx, dy = tx * scale - vx, ty * scale - vy
+            k = min(1.0, step_max / max(math.hypot(dx, dy), 1e-12))
+            vx, vy = vx + dx * k, vy + dy * k
+            mx += vx / self.substeps
+            my += vy / self.substeps
+        self.velocity[0] = (vx, vy)
+        self.previous[0] = (cx, cy)
+        return np.array([[mx, my]])
