@@ -92,6 +92,64 @@ def bench_single(task, fidelity, steps, seed=0):
     return {"env_steps_per_s": steps / elapsed, "episodes": episodes, "time_step_s": env.sim.time_step}
 
 
+PROFILED = {
+    "drake_advance": ("sim.py", "advance"),
+    "arm_response": ("arm_response.py", "step"),
+    "reset": ("drake_env.py", "reset"),
+    "policy": ("scripted.py", "scripted_action"),
+}
+"""Profile rows: (file name, function name) whose cumulative time each row reports."""
+
+
+def profile_env_step(task, physics, steps=480, seed=0):
+    """Where one training environment's control step spends its time, in this process under
+    cProfile: the share of the wall-clock in Drake's AdvanceTo (SceneGroup.advance), the arm
+    response filter, resets, the scripted policy standing in for inference, and the rest of the
+    environment's Python (observation, reward, termination). cProfile slows Python more than
+    Drake's C++, so the Python shares are upper bounds. Also the plain (unprofiled) env steps/s
+    of this one environment."""
+    import cProfile
+    import pstats
+
+    from drake_pns.envs.drake_env import ManipulationEnv
+
+    env = ManipulationEnv(physics.apply(EnvConfig(task=task)))
+
+    def run(n):
+        rng = np.random.default_rng(seed)
+        obs, t = env.reset(rng), 0.0
+        for _ in range(n):
+            a = scripted_action(task, obs[None], env.target[None], np.array([t]))[0]
+            r = env.step(a)
+            obs, t = r.obs, t + 1.0 / 24.0
+            if r.terminated or r.truncated:
+                obs, t = env.reset(rng), 0.0
+
+    start = time.perf_counter()
+    run(steps)
+    plain = steps / (time.perf_counter() - start)
+    profiler = cProfile.Profile()
+    start = time.perf_counter()
+    profiler.runcall(run, steps)
+    wall = time.perf_counter() - start
+    stats = pstats.Stats(profiler).stats  # (file, line, name) -> (cc, nc, tottime, cumtime, callers)
+    shares = {}
+    for row, (file_name, func) in PROFILED.items():
+        shares[row] = (
+            sum(v[3] for (f, _, n), v in stats.items() if f.endswith(file_name) and n == func) / wall
+        )
+    step_total = (
+        sum(v[3] for (f, _, n), v in stats.items() if f.endswith("drake_env.py") and n == "step") / wall
+    )
+    shares["env_python"] = max(0.0, step_total - shares["drake_advance"] - shares["arm_response"])
+    shares["other"] = max(0.0, 1.0 - sum(shares.values()))
+    return {
+        "one_env_steps_per_s": plain,
+        "shares": {k: round(v, 3) for k, v in shares.items()},
+        "profiled_steps": steps,
+    }
+
+
 def bench_env(
     task="striking",
     num_envs=128,
@@ -100,9 +158,11 @@ def bench_env(
     baseline_steps=240,
     envs_per_plant=0,
     physics=None,
+    profile=False,
 ):
     """`physics`: the training scene's PhysicsConfig; None = the task's pipeline preset (the
-    physics the shipped pipeline trains in)."""
+    physics the shipped pipeline trains in). profile: add "profile" (profile_env_step) and
+    "worker_efficiency", the vectorised env steps/s over num_workers x one environment's."""
     from drake_pns.config import plant_copies
     from drake_pns.training.pipeline import PipelineConfig
 
@@ -113,7 +173,7 @@ def bench_env(
         task, num_envs, num_workers, steps // 2, envs_per_plant=envs_per_plant, physics=physics
     )
     base = bench_single(task, "hifi", baseline_steps)
-    return {
+    result = {
         "task": task,
         "env_steps_per_s": vec["env_steps_per_s"],
         "lockstep_env_steps_per_s": lockstep["env_steps_per_s"],
@@ -127,3 +187,8 @@ def bench_env(
         "successes_scripted": vec["successes"],
         "baseline_time_step_s": base["time_step_s"],
     }
+    if profile:
+        result["profile"] = profile_env_step(task, physics)
+        one = result["profile"]["one_env_steps_per_s"]
+        result["worker_efficiency"] = vec["env_steps_per_s"] / (vec["num_workers"] * one)
+    return result

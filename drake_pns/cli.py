@@ -129,6 +129,7 @@ def cmd_bench(args):
         steps=args.steps,
         envs_per_plant=args.envs_per_plant,
         physics=physics,
+        profile=args.profile,
     )
     if args.json:
         _print_json(result)
@@ -138,6 +139,9 @@ def cmd_bench(args):
             f"{result['num_envs']} envs) vs {result['baseline_env_steps_per_s']:.0f} env steps/s hydroelastic "
             f"baseline: ratio {result['ratio']:.1f}"
         )
+        if "profile" in result:
+            shares = ", ".join(f"{k} {100 * v:.0f} %" for k, v in result["profile"]["shares"].items())
+            print(f"one environment's step: {shares}; worker efficiency {result['worker_efficiency']:.2f}")
     return 0
 
 
@@ -584,6 +588,11 @@ def build_parser():
     )
     e.add_argument(
         "--time-step", type=_seconds, metavar="SECONDS", help="training time step [s] (default: the preset's)"
+    )
+    e.add_argument(
+        "--profile",
+        action="store_true",
+        help="also profile one environment's step (Drake, arm response, Python, resets) and the workers' efficiency",
     )
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=cmd_bench)

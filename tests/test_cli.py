@@ -49,3 +49,15 @@ def test_missing_model_file_is_a_clear_error(monkeypatch, tmp_path):
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
     out = pns("sensitivity", "--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path))
     assert out.returncode == 2 and "no such file" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_profile_env_step_shares_sum_to_one():
+    from drake_pns.bench import profile_env_step
+    from drake_pns.config import PhysicsConfig
+
+    p = profile_env_step("striking", PhysicsConfig(object_joint="free", arm_response=True), steps=48)
+    shares = p["shares"]
+    assert set(shares) == {"drake_advance", "arm_response", "reset", "policy", "env_python", "other"}
+    assert sum(shares.values()) == pytest.approx(1.0, abs=0.01)
+    assert shares["drake_advance"] > 0.1 and shares["arm_response"] > 0.0 and p["one_env_steps_per_s"] > 0
+    assert profile_env_step("striking", PhysicsConfig(), steps=24)["shares"]["arm_response"] == 0.0
