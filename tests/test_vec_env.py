@@ -76,3 +76,25 @@ def test_rollout_chunks_run_the_policy_in_the_workers():
     assert traj["obs"].shape == (30, 4, 5) and traj["actions"].shape == (30, 4, 2)
     # the scripted policy pokes the puck during its first 0.5 s: the puck moves
     assert np.abs(traj["obs"][-1, :, 0] - traj["obs"][0, :, 0]).max() > 0.01
+
+
+def test_a_dead_worker_is_restarted_and_its_episodes_end_as_time_outs(caplog):
+    cfg = VecEnvConfig(
+        env=EnvConfig(task="striking", horizon_steps=12), num_envs=4, num_workers=2, seed=3, envs_per_plant=1
+    )
+    with VecEnv(cfg) as env:
+        env.reset()
+        zero = torch.zeros(4, 2)
+        env.step(zero)
+        old = env._procs[1].pid
+        env._procs[1].kill()
+        env._procs[1].join(timeout=5)
+        _, rewards, dones, extras = env.step(zero)
+        start, stop = env.ranges[1]
+        assert env.worker_restarts == 1 and env._procs[1].pid != old
+        assert dones[start:stop].all() and extras["time_outs"][start:stop].all()
+        assert not extras["failure"][start:stop].any() and (rewards[start:stop] == 0).all()
+        assert not dones[:start].any()  # the other worker's episodes go on
+        assert "died; restarted (1 restarts so far)" in caplog.text
+        obs, _, dones, _ = env.step(zero)  # and the run goes on
+        assert obs.shape == (4, 5) and not dones.any()

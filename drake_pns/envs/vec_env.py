@@ -17,8 +17,14 @@ Contract:
 - Deterministic for a given seed, whatever the worker count (one Generator per environment).
 - ``rollout(policy, steps)`` runs a numpy policy inside the workers for a whole chunk (no
   per-step barrier); the throughput benchmark uses it with the scripted policy.
+- A worker process that dies (killed, out of memory, a crash in Drake) is restarted with its
+  environments (at most MAX_WORKER_RESTARTS times): their episodes end as time-outs (the value
+  bootstrapped, neither success nor failure) and start afresh from the seed's generators;
+  ``worker_restarts`` counts them and a warning says so. An exception inside a worker is not a
+  death: it stops the run with its message (WorkerError).
 """
 
+import logging
 import multiprocessing as mp
 import os
 
@@ -28,8 +34,17 @@ import torch
 from drake_pns.config import VecEnvConfig, plant_copies
 from drake_pns.envs.worker import EnvBatch, worker_main
 
+log = logging.getLogger(__name__)
+
+MAX_WORKER_RESTARTS = 10
+"""Worker deaths a VecEnv survives; the next one is a WorkerError."""
+
 
 class WorkerError(RuntimeError):
+    pass
+
+
+class _WorkerDied(Exception):
     pass
 
 
@@ -50,14 +65,12 @@ class VecEnv:
         self.device = torch.device("cpu")
         self._local = None
         self._conns, self._procs = [], []
+        self.worker_restarts = 0
         if processes:
-            ctx = mp.get_context("spawn")
             for start, stop in self.ranges:
-                parent, child = ctx.Pipe()
-                p = ctx.Process(target=worker_main, args=(child, config, start, stop), daemon=True)
-                p.start()
-                self._conns.append(parent)
-                self._procs.append(p)
+                conn, proc = self._spawn(start, stop)
+                self._conns.append(conn)
+                self._procs.append(proc)
             for c in self._conns:
                 self._expect(c, "ready")
         else:
@@ -68,10 +81,20 @@ class VecEnv:
         self._obs = None
         self.extras = {}
 
-    def _expect(self, conn, tag="ok"):
+    def _spawn(self, start, stop):
+        parent, child = mp.get_context("spawn").Pipe()
+        p = mp.get_context("spawn").Process(
+            target=worker_main, args=(child, self.config, start, stop), daemon=True
+        )
+        p.start()
+        return parent, p
+
+    def _expect(self, conn, tag="ok", *, died_ok=False):
         try:
             status, payload = conn.recv()
-        except EOFError:
+        except (EOFError, ConnectionResetError):
+            if died_ok:
+                raise _WorkerDied() from None
             status, payload = "error", "the worker process died (see its traceback above)"
         if status == "error" or status != tag:
             self.close()
@@ -81,9 +104,62 @@ class VecEnv:
     def _broadcast(self, cmd, payloads):
         if self._local is not None:
             return [getattr(b, cmd)(*([] if p is None else [p])) for b, p in zip(self._local, payloads)]
-        for c, p in zip(self._conns, payloads):
-            c.send((cmd, p))
-        return [self._expect(c) for c in self._conns]
+        dead = []
+        for i, (c, p) in enumerate(zip(self._conns, payloads)):
+            try:
+                c.send((cmd, p))
+            except (BrokenPipeError, ConnectionResetError, OSError):
+                dead.append(i)
+        results = []
+        for i, c in enumerate(self._conns):
+            if i in dead:
+                results.append(None)
+                continue
+            try:
+                results.append(self._expect(c, died_ok=True))
+            except _WorkerDied:
+                results.append(None)
+                dead.append(i)
+        for i in dead:
+            results[i] = self._restart(i, cmd, payloads[i])
+        return results
+
+    def _restart(self, i, cmd, payload):
+        """Replace dead worker i; its environments start afresh. The reply stands in for the
+        lost one: a reset's, a step whose episodes all ended as time-outs, or the rollout rerun."""
+        if self.worker_restarts >= MAX_WORKER_RESTARTS:
+            self.close()
+            raise WorkerError(f"environment workers died {self.worker_restarts + 1} times; giving up")
+        self.worker_restarts += 1
+        start, stop = self.ranges[i]
+        log.warning(
+            "environment worker %d (environments %d-%d) died; restarted (%d restarts so far), its "
+            "episodes end as time-outs",
+            i,
+            start,
+            stop - 1,
+            self.worker_restarts,
+        )
+        self._procs[i].join(timeout=1)
+        self._conns[i], self._procs[i] = self._spawn(start, stop)
+        self._expect(self._conns[i], "ready")
+        self._conns[i].send(("reset", None))
+        obs, priv = self._expect(self._conns[i])
+        if cmd == "reset":
+            return obs, priv
+        if cmd == "rollout":
+            self._conns[i].send((cmd, payload))
+            return self._expect(self._conns[i])
+        if cmd != "step":
+            raise WorkerError(f"environment worker {i} died during {cmd!r}")
+        n = stop - start
+        out = {k: np.zeros(n, dtype=float) for k in ("reward",)}
+        out.update({k: np.zeros(n, dtype=bool) for k in ("success", "failure", "diverged")})
+        out.update({k: np.ones(n, dtype=bool) for k in ("done", "time_out")})
+        out["episode_length"] = np.zeros(n, dtype=np.int64)
+        out["stepped_properties"], out["stepped_goal"] = priv["properties"], priv["goal"]
+        out.update(priv)
+        return obs, out
 
     def reset(self):
         results = self._broadcast("reset", [None] * len(self.ranges))

@@ -384,6 +384,7 @@ def _train_ppo(env, run, logger, progress):
             "rmse_normalised": _rmse_dict(run.pset, rmse),
             "action_std": float(run.policy.log_std.detach().exp().mean()),
             **stats,
+            "worker_restarts": env.worker_restarts,  # dead environment workers replaced so far
         }
         logger.write(entry, state.env_steps)
         if progress:

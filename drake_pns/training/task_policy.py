@@ -298,6 +298,7 @@ def _train_ppo(env, run, logger, progress, log, num_workers):
             "mean_reward": float(rollout.data["rewards"].mean()),
             "action_std": float(run.policy.log_std.detach().exp().mean()),
             **stats,
+            "worker_restarts": env.worker_restarts,  # dead environment workers replaced so far
         }
         logger.write(entry, state.env_steps)
         if progress:
