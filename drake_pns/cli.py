@@ -367,15 +367,18 @@ def cmd_train(args):
             bar.set_postfix({k.replace("_rate", ""): f"{info[k]:.2g}" for k in keys if k in info})
         bar.refresh()
 
-    report = run_pipeline(
-        config,
-        run_dir,
-        stages=[args.stage] if args.stage else None,
-        resume=args.resume,
-        progress=progress,
-        log=lambda m: print(m, file=sys.stderr, flush=True),
-        workers=args.workers,
-    )
+    from drake_pns.parallel import use_backend
+
+    with use_backend(_backend(args)):
+        report = run_pipeline(
+            config,
+            run_dir,
+            stages=[args.stage] if args.stage else None,
+            resume=args.resume,
+            progress=progress,
+            log=lambda m: print(m, file=sys.stderr, flush=True),
+            workers=args.workers,
+        )
     for bar in bars.values():
         bar.close()
     print(json.dumps({"run_dir": run_dir, "stages": report}, default=float))
@@ -628,6 +631,7 @@ def build_parser():
         help="override the exploration PPO env-step budget (warm start and refit on top)",
     )
     t.add_argument("--workers", type=int, default=0, help="simulation worker processes (0 = one per core)")
+    _add_backend_flags(t)
     t.add_argument("--resume", action="store_true", help="skip finished stages, resume the interrupted one")
     t.set_defaults(func=cmd_train)
 

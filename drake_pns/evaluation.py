@@ -30,7 +30,7 @@ import torch
 from drake_pns import switching
 from drake_pns.envs import task_rules
 from drake_pns.learning.networks import ObservationHistory
-from drake_pns.parallel import LOCAL, run_parallel
+from drake_pns.parallel import run_parallel
 from drake_pns.properties import property_set
 from drake_pns.sensitivity import wilson_interval
 from drake_pns.tasks import get_task
@@ -213,7 +213,7 @@ def run_episodes(
     task_horizon_steps=0,
     fidelity="training",
     privileged=False,
-    backend=LOCAL,
+    backend=None,
 ):
     """`episodes` one-shot episodes (episode i draws everything from default_rng([seed, i]), so
     results do not depend on the worker count, and the same seed gives the same objects in
@@ -357,7 +357,7 @@ def evaluate_one_shot(
     task_horizon_steps=0,
     fidelity="training",
     privileged=False,
-    backend=LOCAL,
+    backend=None,
 ):
     """Rule-switched one-shot episodes in the training simulator (or, fidelity "hifi", the
     hydroelastic scene with the same pusher: see run_episodes) -> (summary dict, records); the

@@ -9,13 +9,14 @@ compares the backends.
 Backends (`Backend.kind`):
 
 - "local": in this process for one worker, else a pool of spawned processes;
-- "ray": `workers` Ray actors (one CPU each) on the cluster at `Backend.address` (None: a
+- "ray": `workers` Ray actors (one CPU each; VecEnv's rollout workers too) on the cluster at `Backend.address` (None: a
   local Ray instance started for the call; "auto": the cluster this machine is part of). Ray
   is an optional dependency, `pip install -e ".[ray]"`; docs/RAY.md.
 
 numpy-free and Drake-free: plain Python.
 """
 
+import contextlib
 import multiprocessing as mp
 import os
 from dataclasses import dataclass
@@ -43,13 +44,32 @@ class Backend:
 
 
 LOCAL = Backend()
+_CURRENT = [LOCAL]
+
+
+def current_backend():
+    """The backend `run_parallel` and VecEnv use when not given one (`use_backend`)."""
+    return _CURRENT[-1]
+
+
+@contextlib.contextmanager
+def use_backend(backend):
+    """Within the block, run_parallel and VecEnv default to `backend` (the CLI's --backend): the
+    training stages, sweeps and evaluations inside need no backend argument of their own."""
+    _CURRENT.append(backend)
+    try:
+        yield backend
+    finally:
+        _CURRENT.pop()
 
 
 def run_parallel(
-    run_one, jobs, *, initializer, initargs, workers=0, progress=None, chunksize=1, backend=LOCAL
+    run_one, jobs, *, initializer, initargs, workers=0, progress=None, chunksize=1, backend=None
 ):
     """[run_one(job) for job in jobs], in order. workers: 0 = one per core of this machine (Ray:
-    of the cluster), never more than the jobs; progress(done, total) after each job."""
+    of the cluster), never more than the jobs; progress(done, total) after each job; backend:
+    None = current_backend()."""
+    backend = backend or current_backend()
     if backend.kind == "ray":
         return _run_ray(run_one, jobs, initializer, initargs, workers, progress, backend.address)
     workers = min(workers or os.cpu_count() or 1, len(jobs))
@@ -97,7 +117,7 @@ def check_address(address, timeout_s=3.0):
         ) from None
 
 
-def _connect(ray, address):
+def connect_ray(ray, address):
     """ray.init for this call -> whether this call started it (and must shut it down)."""
     if ray.is_initialized():
         return False
@@ -130,7 +150,7 @@ def _run_ray(run_one, jobs, initializer, initargs, workers, progress, address):
     ray = import_ray()
     from ray.util import ActorPool
 
-    started = _connect(ray, address)
+    started = connect_ray(ray, address)
     try:
         cpus = int(ray.cluster_resources().get("CPU", 1))
         workers = max(1, min(workers or cpus, len(jobs)))

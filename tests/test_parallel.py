@@ -72,3 +72,32 @@ def test_ray_and_local_give_the_same_episodes(deploy_folders):
     assert local_records == ray_records  # every field of every episode
     for key in ("success_rate", "per_property_rmse", "per_property_bias", "exploration_time_s_mean"):
         assert json.dumps(local[key]) == json.dumps(ray_[key])
+
+
+def test_rollout_workers_on_ray_step_the_same_environments():
+    pytest.importorskip("ray")
+    import torch
+
+    from drake_pns.config import EnvConfig, VecEnvConfig
+    from drake_pns.envs.vec_env import VecEnv
+    from drake_pns.parallel import use_backend
+
+    cfg = VecEnvConfig(
+        env=EnvConfig(task="striking", horizon_steps=6), num_envs=4, num_workers=2, seed=5, envs_per_plant=1
+    )
+    actions = torch.linspace(-1.0, 1.0, 8).reshape(4, 2)
+
+    def run(env):
+        obs, _ = env.reset()
+        out = [obs]
+        for _ in range(8):  # crosses an episode end (horizon 6)
+            obs, rewards, dones, _ = env.step(actions)
+            out += [obs, rewards, dones.float()]
+        return torch.cat([o.reshape(-1) for o in out])
+
+    with VecEnv(cfg) as env:
+        local = run(env)
+    with use_backend(Backend("ray")), VecEnv(cfg) as env:
+        assert env.backend.kind == "ray" and len(env.ranges) == 2
+        on_ray = run(env)
+    assert torch.equal(local, on_ray)

@@ -86,12 +86,11 @@ def test_a_dead_worker_is_restarted_and_its_episodes_end_as_time_outs(caplog):
         env.reset()
         zero = torch.zeros(4, 2)
         env.step(zero)
-        old = env._procs[1].pid
-        env._procs[1].kill()
-        env._procs[1].join(timeout=5)
+        old = env._workers[1].pid
+        env._workers[1].kill()
         _, rewards, dones, extras = env.step(zero)
         start, stop = env.ranges[1]
-        assert env.worker_restarts == 1 and env._procs[1].pid != old
+        assert env.worker_restarts == 1 and env._workers[1].pid != old
         assert dones[start:stop].all() and extras["time_outs"][start:stop].all()
         assert not extras["failure"][start:stop].any() and (rewards[start:stop] == 0).all()
         assert not dones[:start].any()  # the other worker's episodes go on

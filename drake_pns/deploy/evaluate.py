@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_pns.evaluation import EpisodeRecord, summarize_bundle
-from drake_pns.parallel import LOCAL, run_parallel
+from drake_pns.parallel import run_parallel
 from drake_pns.properties import property_set
 
 DEFAULT_MAX_TIME_S = None
@@ -104,9 +104,7 @@ def _run_one(job):
     return record_from_result(deployed.task, result, noise_seed)
 
 
-def run_deployed_episodes(
-    bundle, *, episodes, seed, workers=0, progress=None, max_time_s=None, backend=LOCAL
-):
+def run_deployed_episodes(bundle, *, episodes, seed, workers=0, progress=None, max_time_s=None, backend=None):
     """`episodes` one-shot episodes in the deployed diagram -> DeployedEpisodeRecords in
     episode order. workers: processes (0 = one per core; 1 = in this process);
     progress(done, total) after each episode; backend: drake_pns.parallel."""
@@ -124,7 +122,7 @@ def run_deployed_episodes(
     )
 
 
-def evaluate_deployed(bundle, *, episodes, seed, workers=0, progress=None, max_time_s=None, backend=LOCAL):
+def evaluate_deployed(bundle, *, episodes, seed, workers=0, progress=None, max_time_s=None, backend=None):
     """Rule-switched one-shot episodes in the deployed iiwa diagram -> (summary, records): the
     ``pns evaluate --json`` keys with sim "iiwa", plus ``realtime_factor_mean`` (mean over the
     episodes of simulated / wall time), ``sim_time_s_mean`` [s] and arm_summary's keys."""

@@ -32,7 +32,8 @@ import numpy as np
 import torch
 
 from drake_pns.config import VecEnvConfig, plant_copies
-from drake_pns.envs.worker import EnvBatch, worker_main
+from drake_pns.envs.worker import EnvBatch, RayBatch, worker_main
+from drake_pns.parallel import connect_ray, current_backend, import_ray
 
 log = logging.getLogger(__name__)
 
@@ -55,24 +56,115 @@ def _split(num_envs, num_workers, group_size=1):
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
 
+class _PipeWorker:
+    """A spawned worker process serving EnvBatch requests over a pipe (worker_main)."""
+
+    def __init__(self, config, start, stop):
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=worker_main, args=(child, config, start, stop), daemon=True)
+        self.proc.start()
+        self._dead = False
+
+    @property
+    def pid(self):
+        return self.proc.pid
+
+    def kill(self):
+        self.proc.kill()
+        self.proc.join(timeout=5)
+
+    def send(self, cmd, payload):
+        try:
+            self.conn.send((cmd, payload))
+        except (BrokenPipeError, ConnectionResetError, OSError):
+            self._dead = True
+
+    def recv(self):
+        if self._dead:
+            raise _WorkerDied()
+        try:
+            return self.conn.recv()
+        except (EOFError, ConnectionResetError, OSError):
+            raise _WorkerDied() from None
+
+    def close(self):
+        if not self._dead:
+            try:
+                self.conn.send(("close", None))
+                self.conn.recv()
+            except (OSError, EOFError):
+                pass
+        self.proc.join(timeout=5)
+        if self.proc.is_alive():
+            self.proc.terminate()
+
+
+class _RayWorker:
+    """A Ray actor holding the EnvBatch (worker.RayBatch), one CPU."""
+
+    def __init__(self, actor_cls, config, start, stop):
+        self.actor = actor_cls.remote(config, start, stop)
+        self._ref = self.actor.ready.remote()
+
+    @property
+    def pid(self):
+        return id(self.actor)
+
+    def kill(self):
+        import ray
+
+        ray.kill(self.actor, no_restart=True)
+
+    def send(self, cmd, payload):
+        self._ref = self.actor.call.remote(cmd, payload)
+
+    def recv(self):
+        import ray
+
+        try:
+            return ray.get(self._ref)
+        except ray.exceptions.RayActorError:
+            raise _WorkerDied() from None
+
+    def close(self):
+        import ray
+
+        try:
+            ray.kill(self.actor, no_restart=True)
+        except Exception:  # already gone
+            pass
+
+
 class VecEnv:
-    def __init__(self, config: VecEnvConfig = VecEnvConfig(), *, processes=True, reward_hook=None):
+    def __init__(
+        self, config: VecEnvConfig = VecEnvConfig(), *, processes=True, reward_hook=None, backend=None
+    ):
+        """`processes`: False steps every batch in this process (tests, tutorials); `backend`
+        (drake_pns.parallel.Backend; None = parallel.current_backend()): the workers are local
+        processes or Ray actors."""
         self.config = config
         self.num_envs = config.num_envs
         self.reward_hook = reward_hook
-        workers = config.num_workers or os.cpu_count() or 1
+        self.backend = backend or current_backend()
+        self._ray_started = False
+        if processes and self.backend.kind == "ray":
+            ray = import_ray()
+            self._ray_started = connect_ray(ray, self.backend.address)
+            self._actor_cls = ray.remote(num_cpus=1)(RayBatch)
+            cpus = int(ray.cluster_resources().get("CPU", 1))
+            workers = config.num_workers or cpus
+        else:
+            workers = config.num_workers or os.cpu_count() or 1
         self.ranges = _split(config.num_envs, min(workers, config.num_envs), plant_copies(config))
         self.device = torch.device("cpu")
         self._local = None
-        self._conns, self._procs = [], []
+        self._workers = []
         self.worker_restarts = 0
         if processes:
-            for start, stop in self.ranges:
-                conn, proc = self._spawn(start, stop)
-                self._conns.append(conn)
-                self._procs.append(proc)
-            for c in self._conns:
-                self._expect(c, "ready")
+            self._workers = [self._make_worker(a, b) for a, b in self.ranges]
+            for w in self._workers:
+                self._expect(w, "ready")
         else:
             self._local = [EnvBatch(config, a, b) for a, b in self.ranges]
         dims = {"cartpole": (4, 1)}
@@ -81,20 +173,17 @@ class VecEnv:
         self._obs = None
         self.extras = {}
 
-    def _spawn(self, start, stop):
-        parent, child = mp.get_context("spawn").Pipe()
-        p = mp.get_context("spawn").Process(
-            target=worker_main, args=(child, self.config, start, stop), daemon=True
-        )
-        p.start()
-        return parent, p
+    def _make_worker(self, start, stop):
+        if self.backend.kind == "ray":
+            return _RayWorker(self._actor_cls, self.config, start, stop)
+        return _PipeWorker(self.config, start, stop)
 
-    def _expect(self, conn, tag="ok", *, died_ok=False):
+    def _expect(self, worker, tag="ok", *, died_ok=False):
         try:
-            status, payload = conn.recv()
-        except (EOFError, ConnectionResetError):
+            status, payload = worker.recv()
+        except _WorkerDied:
             if died_ok:
-                raise _WorkerDied() from None
+                raise
             status, payload = "error", "the worker process died (see its traceback above)"
         if status == "error" or status != tag:
             self.close()
@@ -104,19 +193,12 @@ class VecEnv:
     def _broadcast(self, cmd, payloads):
         if self._local is not None:
             return [getattr(b, cmd)(*([] if p is None else [p])) for b, p in zip(self._local, payloads)]
-        dead = []
-        for i, (c, p) in enumerate(zip(self._conns, payloads)):
+        for w, p in zip(self._workers, payloads):
+            w.send(cmd, p)
+        results, dead = [], []
+        for i, w in enumerate(self._workers):
             try:
-                c.send((cmd, p))
-            except (BrokenPipeError, ConnectionResetError, OSError):
-                dead.append(i)
-        results = []
-        for i, c in enumerate(self._conns):
-            if i in dead:
-                results.append(None)
-                continue
-            try:
-                results.append(self._expect(c, died_ok=True))
+                results.append(self._expect(w, died_ok=True))
             except _WorkerDied:
                 results.append(None)
                 dead.append(i)
@@ -140,23 +222,22 @@ class VecEnv:
             stop - 1,
             self.worker_restarts,
         )
-        self._procs[i].join(timeout=1)
-        self._conns[i], self._procs[i] = self._spawn(start, stop)
-        self._expect(self._conns[i], "ready")
-        self._conns[i].send(("reset", None))
-        obs, priv = self._expect(self._conns[i])
+        self._workers[i].close()
+        self._workers[i] = w = self._make_worker(start, stop)
+        self._expect(w, "ready")
+        w.send("reset", None)
+        obs, priv = self._expect(w)
         if cmd == "reset":
             return obs, priv
         if cmd == "rollout":
-            self._conns[i].send((cmd, payload))
-            return self._expect(self._conns[i])
+            w.send(cmd, payload)
+            return self._expect(w)
         if cmd != "step":
             raise WorkerError(f"environment worker {i} died during {cmd!r}")
         n = stop - start
-        out = {k: np.zeros(n, dtype=float) for k in ("reward",)}
+        out = {"reward": np.zeros(n), "episode_length": np.zeros(n, dtype=np.int64)}
         out.update({k: np.zeros(n, dtype=bool) for k in ("success", "failure", "diverged")})
         out.update({k: np.ones(n, dtype=bool) for k in ("done", "time_out")})
-        out["episode_length"] = np.zeros(n, dtype=np.int64)
         out["stepped_properties"], out["stepped_goal"] = priv["properties"], priv["goal"]
         out.update(priv)
         return obs, out
@@ -204,21 +285,18 @@ class VecEnv:
         """sys.modules of the first worker (to check that workers never import torch)."""
         if self._local is not None:
             raise RuntimeError("in-process VecEnv has no workers")
-        self._conns[0].send(("modules", None))
-        return self._expect(self._conns[0])
+        self._workers[0].send("modules", None)
+        return self._expect(self._workers[0])
 
     def close(self):
-        for c in self._conns:
-            try:
-                c.send(("close", None))
-                c.recv()
-            except (OSError, EOFError):
-                pass
-        for p in self._procs:
-            p.join(timeout=5)
-            if p.is_alive():
-                p.terminate()
-        self._conns, self._procs = [], []
+        for w in self._workers:
+            w.close()
+        self._workers = []
+        if self._ray_started:
+            import ray
+
+            ray.shutdown()
+            self._ray_started = False
 
     def __enter__(self):
         return self

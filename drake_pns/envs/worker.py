@@ -164,8 +164,30 @@ class EnvBatch:
         return {k: np.stack(v) for k, v in traj.items()}
 
 
+def serve(batch, cmd, payload):
+    """One request to an EnvBatch -> (status, reply): the protocol of the worker processes
+    (worker_main) and of the Ray actors (vec_env)."""
+    try:
+        if cmd == "reset":
+            return "ok", batch.reset()
+        if cmd == "step":
+            return "ok", batch.step(payload)
+        if cmd == "rollout":
+            return "ok", batch.rollout(payload)
+        if cmd == "modules":
+            import sys
+
+            return "ok", sorted(sys.modules)
+        if cmd == "close":
+            return "ok", None
+        return "error", f"unknown worker command {cmd!r}"
+    except Exception as err:
+        return "error", repr(err)
+
+
 def worker_main(conn, config, start, stop):
-    """Serve 'reset', 'step' and 'close' requests on `conn` for environments [start, stop)."""
+    """Serve 'reset', 'step', 'rollout', 'modules' and 'close' requests on `conn` for
+    environments [start, stop)."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         batch = EnvBatch(config, start, stop)
@@ -175,19 +197,23 @@ def worker_main(conn, config, start, stop):
         return
     while True:
         cmd, payload = conn.recv()
-        try:
-            if cmd == "reset":
-                conn.send(("ok", batch.reset()))
-            elif cmd == "step":
-                conn.send(("ok", batch.step(payload)))
-            elif cmd == "rollout":
-                conn.send(("ok", batch.rollout(payload)))
-            elif cmd == "modules":
-                import sys
+        conn.send(serve(batch, cmd, payload))
+        if cmd == "close":
+            return
 
-                conn.send(("ok", sorted(sys.modules)))
-            elif cmd == "close":
-                conn.send(("ok", None))
-                return
+
+class RayBatch:
+    """An EnvBatch in a Ray actor (vec_env's ray backend): the same protocol as worker_main."""
+
+    def __init__(self, config, start, stop):
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        try:
+            self.batch, self.error = EnvBatch(config, start, stop), None
         except Exception as err:
-            conn.send(("error", repr(err)))
+            self.batch, self.error = None, repr(err)
+
+    def ready(self):
+        return ("error", self.error) if self.error else ("ready", None)
+
+    def call(self, cmd, payload):
+        return serve(self.batch, cmd, payload)
