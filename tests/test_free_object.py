@@ -127,3 +127,15 @@ def test_check_physics_reports_the_new_keys_on_a_quick_subset(monkeypatch):
     training = result["scenes"]["striking/training"]
     assert training["object_joint"] == "free"
     assert set(training["slide_error_m_by_mu_speed"]) == {"0.3/0.3", "0.3/0.6", "0.3/1"}
+
+
+def test_striking_preset_physics_slides_within_3_percent_at_0_6_and_1_m_per_s():
+    # The goal of `pns check-physics` for the shipped training scene: friction_max_rel_error <= 0.03.
+    from drake_pns.training.pipeline import PipelineConfig
+
+    physics = PipelineConfig.for_task("striking").physics
+    sim = SceneSim("striking", "training", object_joint=physics.object_joint, time_step=physics.time_step)
+    for v0 in (0.6, 1.0):
+        mu = 0.3  # the shortest slides, the largest relative error
+        d = checks.sliding_distance(sim, _props(dynamic_friction=mu, static_friction=mu), v0=v0)
+        assert abs(d / (v0**2 / (2 * mu * 9.81)) - 1.0) <= 0.03
