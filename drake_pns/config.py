@@ -181,11 +181,6 @@ class VecEnvConfig:
             raise ConfigError(f"VecEnvConfig.num_envs must be >= 1, got {self.num_envs}")
         if self.num_workers < 0:
             raise ConfigError(f"VecEnvConfig.num_workers must be >= 0, got {self.num_workers}")
-        if self.env.exploration_start_probability > 0 and plant_copies(self) > 1:
-            raise ConfigError(
-                "VecEnvConfig: env.exploration_start_probability > 0 simulates a probe at reset, which needs "
-                f"one plant per environment (envs_per_plant: 1), not {plant_copies(self)}"
-            )
 
 
 PLANT_COPIES = {"planar": 4, "free": 1}
@@ -198,6 +193,18 @@ linearly with the 12 feet per puck)."""
 def plant_copies(config):
     """Copies per plant a VecEnvConfig asks for (its envs_per_plant, 0 = by the scene)."""
     return config.envs_per_plant or PLANT_COPIES[config.env.object_joint]
+
+
+def check_plant_copies(config, where="VecEnvConfig"):
+    """ConfigError for a VecEnvConfig whose environments must own their plant but share one:
+    an exploration start simulates a probe at reset. Checked where the physics is final (the
+    pipeline's resolved stages, VecEnv), not when a stage's section is read (its object joint
+    comes from PipelineConfig.physics later)."""
+    if config.env.exploration_start_probability > 0 and plant_copies(config) > 1:
+        raise ConfigError(
+            f"{where}: env.exploration_start_probability > 0 simulates a probe at reset, which needs one "
+            f"plant per environment (envs_per_plant: 1, or physics.object_joint: free), not {plant_copies(config)}"
+        )
 
 
 @dataclass(frozen=True)

@@ -227,12 +227,29 @@ def test_exploration_starts_begin_where_the_probe_leaves_the_object():
 
 
 def test_exploration_starts_need_one_plant_per_environment():
-    from drake_pns.config import ConfigError, VecEnvConfig
+    from drake_pns.config import ConfigError, VecEnvConfig, check_plant_copies
+    from drake_pns.envs.vec_env import VecEnv
+    from drake_pns.training.pipeline import PipelineConfig
 
     env = EnvConfig(task="striking", exploration_start_probability=0.5)
     with pytest.raises(ConfigError, match="one plant per environment"):
-        VecEnvConfig(env=env)  # planar: 4 copies per plant by default
-    VecEnvConfig(env=env, envs_per_plant=1)
-    VecEnvConfig(env=replace(env, object_joint="free"))
+        VecEnv(VecEnvConfig(env=env))  # planar: 4 copies per plant by default
+    check_plant_copies(VecEnvConfig(env=env, envs_per_plant=1))
+    check_plant_copies(VecEnvConfig(env=replace(env, object_joint="free")))
+    # a pipeline config is checked once its physics is in the stages: free (Striking) passes,
+    # planar (Edge Pushing's preset) does not
+    for task, ok in (("striking", True), ("edge_pushing", False)):
+        cfg = PipelineConfig.for_task(task)
+        tp = replace(
+            cfg.task_policy,
+            vec=replace(
+                cfg.task_policy.vec, env=replace(cfg.task_policy.vec.env, exploration_start_probability=0.5)
+            ),
+        )
+        if ok:
+            replace(cfg, task_policy=tp)
+        else:
+            with pytest.raises(ConfigError, match="task_policy.vec: .*one plant per environment"):
+                replace(cfg, task_policy=tp)
     with pytest.raises(ConfigError, match="exploration_start_probability must lie in"):
         EnvConfig(exploration_start_probability=1.5)

@@ -31,7 +31,7 @@ import os
 import numpy as np
 import torch
 
-from drake_pns.config import VecEnvConfig, plant_copies
+from drake_pns.config import VecEnvConfig, check_plant_copies, plant_copies
 from drake_pns.envs.worker import EnvBatch, RayBatch, worker_main
 from drake_pns.parallel import connect_ray, current_backend, import_ray
 
@@ -143,6 +143,7 @@ class VecEnv:
         """`processes`: False steps every batch in this process (tests, tutorials); `backend`
         (drake_pns.parallel.Backend; None = parallel.current_backend()): the workers are local
         processes or Ray actors."""
+        check_plant_copies(config)
         self.config = config
         self.num_envs = config.num_envs
         self.reward_hook = reward_hook

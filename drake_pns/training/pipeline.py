@@ -40,7 +40,14 @@ from drake_pns.bundle import (
     save_bundle_manifest,
     weights_id,
 )
-from drake_pns.config import ConfigError, EnvConfig, PhysicsConfig, dump_config, load_config
+from drake_pns.config import (
+    ConfigError,
+    EnvConfig,
+    PhysicsConfig,
+    check_plant_copies,
+    dump_config,
+    load_config,
+)
 from drake_pns.io import write_json_atomic
 from drake_pns.properties import property_set
 from drake_pns.sensitivity import DEFAULT_P
@@ -143,6 +150,8 @@ class PipelineConfig:
                         f"{stage}.vec.env.{name}: {getattr(env, name)!r} differs from physics.{name} "
                         f"({getattr(self.physics, name)!r}); set physics.{name} for the whole run"
                     )
+        for stage, cfg in zip(("task_policy", "exploration"), self._resolved_stages()):
+            check_plant_copies(cfg.vec, f"{stage}.vec")
 
     @classmethod
     def for_task(cls, task):
@@ -153,9 +162,13 @@ class PipelineConfig:
         return load_config(cls, preset_path(task))
 
     def resolved(self):
-        """A copy with the task and the derived seeds written into every stage's config."""
-        tp = self.task_policy
+        """A copy with the task, the physics and the derived seeds written into every stage's config."""
+        tp, ex = self._resolved_stages()
+        return replace(self, task_policy=tp, exploration=ex)
+
+    def _resolved_stages(self):
         ph = self.physics
+        tp = self.task_policy
         tp = replace(
             tp, vec=replace(tp.vec, env=ph.apply(replace(tp.vec.env, task=self.task)), seed=self.seed)
         )
@@ -163,7 +176,7 @@ class PipelineConfig:
         ex = replace(
             ex, vec=replace(ex.vec, env=ph.apply(replace(ex.vec.env, task=self.task)), seed=self.seed + 1)
         )
-        return replace(self, task_policy=tp, exploration=ex)
+        return tp, ex
 
 
 def preset_path(task):
