@@ -86,10 +86,11 @@ def cmd_calibrate(args):
 
     if args.what == "arm":
         from drake_pns.scene.arm_calibration import calibrate_arm, write_arm_response
-        from drake_pns.scene.arm_response import DEFAULT_PATH
+        from drake_pns.scene.arm_response import path_for
 
-        data = calibrate_arm("striking", args.mount, progress=progress)
-        out = args.output or DEFAULT_PATH
+        task = args.task or "striking"
+        data = calibrate_arm(task, args.mount, progress=progress)
+        out = args.output or path_for(task)
         write_arm_response(data, out)
         w = data["worst"]
         print(
@@ -570,7 +571,9 @@ def build_parser():
     )
     c.add_argument("--mount", help="arm: iiwa mount (default: the Striking task's, side)")
     c.add_argument(
-        "--output", help="arm: where to write the JSON (default models/calibration/arm_response.json)"
+        "--output",
+        help="arm: where to write the JSON (default models/calibration/arm_response.json, "
+        "arm_response_<task>.json for other tasks)",
     )
     c.set_defaults(func=cmd_calibrate)
 
@@ -728,6 +731,7 @@ def main(argv=None):
     from drake_pns.learning.checkpoints import CheckpointError
     from drake_pns.parallel import BackendError
     from drake_pns.properties import PropertyError
+    from drake_pns.scene.arm_response import ArmResponseMismatch, ArmResponseMissing
     from drake_pns.scene.models import ModelFileError
     from drake_pns.scene.restitution import CalibrationError
     from drake_pns.scene.visualization import GraphvizMissingError
@@ -744,6 +748,8 @@ def main(argv=None):
         CheckpointError,
         PipelineError,
         BackendError,
+        ArmResponseMismatch,
+        ArmResponseMissing,
     ) as err:
         print(f"pns: error: {err}", file=sys.stderr)
         return 2

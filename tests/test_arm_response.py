@@ -147,3 +147,28 @@ def test_the_one_environment_filter_matches_the_vectorised_one():
         p = rng.uniform([-0.3, -0.2], [0.15, 0.2], size=(2, 2))
         np.testing.assert_allclose(one.step(v[:1], p[:1]), many.step(v, p)[:1], rtol=0, atol=1e-12)
         np.testing.assert_allclose(one.velocity, many.velocity[:1], rtol=0, atol=1e-12)
+
+
+def test_each_task_reads_its_own_arm_response(tmp_path, monkeypatch):
+    import drake_pns.scene.arm_response as ar
+    from drake_pns.config import EnvConfig
+    from drake_pns.envs.drake_env import ManipulationEnv
+
+    assert ar.path_for("striking") == DEFAULT_PATH
+    assert ar.path_for("edge_pushing").name == "arm_response_edge_pushing.json"
+    monkeypatch.setattr(ar, "CALIBRATION_DIR", tmp_path)  # no edge file there
+    with pytest.raises(ar.ArmResponseMissing, match="pns calibrate arm --task edge_pushing"):
+        ManipulationEnv(EnvConfig(task="edge_pushing", arm_response=True))
+    (tmp_path / "arm_response_edge_pushing.json").write_text(DEFAULT_PATH.read_text())  # Striking's
+    with pytest.raises(ArmResponseMismatch, match="measured for task 'striking'"):
+        ManipulationEnv(EnvConfig(task="edge_pushing", arm_response=True))
+
+
+def test_edge_pushing_arm_response_was_measured_on_its_deployed_arm():
+    import drake_pns.scene.arm_calibration as ac
+    import drake_pns.scene.arm_response as ar
+
+    response = ArmResponse.load(ar.path_for("edge_pushing"), expected=ac.arm_fingerprint("edge_pushing"))
+    data = json.loads(ar.path_for("edge_pushing").read_text())
+    assert data["strike_speed"] == 0.6  # the task's max_pusher_speed, not Striking's 1.2
+    assert data["worst"]["qdot_max_ratio"] <= 1.0 and response.measured_on["task"] == "edge_pushing"

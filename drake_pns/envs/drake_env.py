@@ -17,6 +17,7 @@ from drake_pns.envs.base import Env, StepResult
 from drake_pns.envs.observation import OBS_DIM, ObservationNoise, true_observation
 from drake_pns.envs.scripted import ProbePolicy
 from drake_pns.scene.arm_response import ArmResponse
+from drake_pns.scene.arm_response import path_for as arm_response_path
 from drake_pns.scene.sim import SceneSim, SimulationDiverged
 from drake_pns.tasks import get_task
 
@@ -52,7 +53,10 @@ class ManipulationEnv(Env):
         self._check_tip = fidelity == "training" and self.sim.free
         self.noise = ObservationNoise(enabled=config.observation_noise)
         # The deployed arm's measured response between the policy's command and the pusher.
-        self._arm = ArmResponse.load().filter(1, control_dt=self.control_dt) if config.arm_response else None
+        self._arm = None
+        if config.arm_response:
+            response = ArmResponse.load(arm_response_path(self.task), task=self.task)
+            self._arm = response.filter(1, control_dt=self.control_dt)
         self._rng = None
         self._properties = self.property_set.nominal()
         self._com = (0.0, 0.0)

@@ -25,7 +25,7 @@ from drake_pns.scene.hifi import HIFI_TIME_STEP
 from drake_pns.scene.iiwa_scene import DIFF_IK_PERIOD
 from drake_pns.tasks import get_task
 
-STRIKE_SPEED = 1.2  # [m/s], the Striking max_pusher_speed
+STRIKE_SPEED = 1.2  # [m/s], the Striking max_pusher_speed (each task's own: _strike_speed)
 POKE_SPEED = 0.3  # [m/s]
 DIRECTIONS = {"+x": (1.0, 0.0), "-x": (-1.0, 0.0), "+y": (0.0, 1.0), "-y": (0.0, -1.0)}
 """Command directions (unit vectors in W) the calibration measures."""
@@ -217,6 +217,11 @@ def model_error(trace, response, p_start, command_dt, time_step):
     return err
 
 
+def _strike_speed(task):
+    """The fastest command [m/s] a task's policies give: its max_pusher_speed (Striking 1.2)."""
+    return get_task(task).layout.max_pusher_speed
+
+
 def measure_direction(rig, direction, lanes, speed=STRIKE_SPEED, hold_s=STRIKE_HOLD_S, progress=None):
     """response_of rows (plus ``lane``) of `speed` strikes along `direction` on `lanes`."""
     rows = []
@@ -243,12 +248,13 @@ def calibrate_arm(task="striking", mount=None, lanes=None, progress=None):
     rig = ArmRig(task, mount)
     ws = rig.workspace
     lanes = default_lanes(ws) if lanes is None else lanes
-    directions = {d: measure_direction(rig, d, lanes[d], progress=progress) for d in DIRECTIONS}
+    speed = _strike_speed(task)
+    directions = {d: measure_direction(rig, d, lanes[d], speed=speed, progress=progress) for d in DIRECTIONS}
     data = {
         "format": ARM_RESPONSE_FORMAT,
         "measured_on": arm_fingerprint(task, mount, rig.time_step, rig.diffik.control_dt),
         "command_dt": rig.command_dt,
-        "strike_speed": STRIKE_SPEED,
+        "strike_speed": speed,
         "strike_hold_s": STRIKE_HOLD_S,
         "directions": directions,
     }
@@ -263,10 +269,10 @@ def calibrate_arm(task="striking", mount=None, lanes=None, progress=None):
         **response_of(poke, (1.0, 0.0), centre, POKE_HOLD_S, ws),
     }
     p0 = (ws.x_min + 0.1, ws.center[1])
-    edge = rig.run(p0, (STRIKE_SPEED, 0.0), 0.6)
+    edge = rig.run(p0, (speed, 0.0), 0.6)
     data["edge_strike"] = {"start": list(p0), "hold_s": 0.6, **response_of(edge, (1.0, 0.0), p0, 0.6, ws)}
     p0 = _start_for(ws, DIRECTIONS["+x"], centre[1])
-    strike = rig.run(p0, (STRIKE_SPEED, 0.0), STRIKE_HOLD_S)
+    strike = rig.run(p0, (speed, 0.0), STRIKE_HOLD_S)
     data["strike_model_error"] = model_error(strike, response, p0, rig.command_dt, rig.time_step)
     runs = [r for rows in directions.values() for r in rows] + [data["poke"], data["edge_strike"]]
     data["worst"] = {

@@ -24,11 +24,23 @@ import numpy as np
 
 ARM_RESPONSE_FORMAT = "drake_pns.arm_response/1"
 DIRECTIONS = ("+x", "-x", "+y", "-y")
-DEFAULT_PATH = Path(__file__).resolve().parents[2] / "models" / "calibration" / "arm_response.json"
+CALIBRATION_DIR = Path(__file__).resolve().parents[2] / "models" / "calibration"
+DEFAULT_PATH = CALIBRATION_DIR / "arm_response.json"
+"""Striking's file (the first one measured, and the default); other tasks: `path_for(task)`."""
+
+
+def path_for(task):
+    """The arm-response file of a task's arm setup (its mount and workspace differ):
+    models/calibration/arm_response.json for Striking, arm_response_<task>.json otherwise."""
+    return DEFAULT_PATH if task == "striking" else CALIBRATION_DIR / f"arm_response_{task}.json"
 
 
 class ArmResponseMismatch(ValueError):
     """An arm_response.json measured on another arm, mount, model file or time step."""
+
+
+class ArmResponseMissing(FileNotFoundError):
+    """No arm-response file for the task's arm setup (`pns calibrate arm --task T` writes it)."""
 
 
 def _differences(expected, found, prefix=""):
@@ -76,13 +88,22 @@ class ArmResponse:
         return cls(measured_on=dict(data["measured_on"]), **tables)
 
     @classmethod
-    def load(cls, path=DEFAULT_PATH, expected=None):
+    def load(cls, path=DEFAULT_PATH, expected=None, task=None):
         """Reads `path`; with `expected` (a measured_on dict, e.g. arm_fingerprint() of the arm
         in use) a file measured on anything else is an ArmResponseMismatch naming the file and
-        every key that differs."""
+        every key that differs; with `task`, a file measured for another task's arm setup is one
+        too. A missing file is an ArmResponseMissing naming `pns calibrate arm`."""
         path = Path(path)
+        if not path.is_file():
+            hint = "" if task in (None, "striking") else f" --task {task}"
+            raise ArmResponseMissing(f"arm response {path} is missing; run `pns calibrate arm{hint}`")
         data = json.loads(path.read_text())
         response = cls.from_dict(data, str(path))
+        if task is not None and response.measured_on.get("task") != task:
+            raise ArmResponseMismatch(
+                f"{path} was measured for task {response.measured_on.get('task')!r}'s arm setup, not {task!r}"
+                f" (run `pns calibrate arm --task {task}`)"
+            )
         if expected is not None:
             diff = _differences(expected, response.measured_on)
             if diff:
