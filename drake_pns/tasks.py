@@ -45,6 +45,9 @@ class Task:
     in +x: past the workspace's x_max by the object's half extent and the pusher's radius."""
     iiwa_mounts: tuple
     """The iiwa base mounts of this task (drake_pns.scene.iiwa.iiwa_base_pose), default first."""
+    arm_response_file: str = ""
+    """The deployed arm's measured response for this task's arm setup, in models/calibration/
+    (`pns calibrate arm --task NAME`; drake_pns.scene.arm_response)."""
 
     @property
     def control_dt(self):
@@ -92,6 +95,7 @@ STRIKING = Task(
     object_can_fall=False,
     ends_out_of_reach=True,
     iiwa_mounts=("side", "overhead", "table_end"),
+    arm_response_file="arm_response.json",  # the first one measured
 )
 
 EDGE_PUSHING = Task(
@@ -103,6 +107,7 @@ EDGE_PUSHING = Task(
     object_can_fall=True,
     ends_out_of_reach=False,
     iiwa_mounts=("overhead",),
+    arm_response_file="arm_response_edge_pushing.json",
 )
 
 TASKS = {t.name: t for t in (STRIKING, EDGE_PUSHING)}

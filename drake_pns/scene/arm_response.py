@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_pns.tasks import get_task
+
 ARM_RESPONSE_FORMAT = "drake_pns.arm_response/1"
 DIRECTIONS = ("+x", "-x", "+y", "-y")
 CALIBRATION_DIR = Path(__file__).resolve().parents[2] / "models" / "calibration"
@@ -30,9 +32,10 @@ DEFAULT_PATH = CALIBRATION_DIR / "arm_response.json"
 
 
 def path_for(task):
-    """The arm-response file of a task's arm setup (its mount and workspace differ):
-    models/calibration/arm_response.json for Striking, arm_response_<task>.json otherwise."""
-    return DEFAULT_PATH if task == "striking" else CALIBRATION_DIR / f"arm_response_{task}.json"
+    """The arm-response file of a task's arm setup (its mount and workspace differ; the Task's
+    arm_response_file): models/calibration/arm_response.json for Striking,
+    arm_response_edge_pushing.json for Edge Pushing."""
+    return CALIBRATION_DIR / get_task(task).arm_response_file
 
 
 class ArmResponseMismatch(ValueError):
@@ -95,7 +98,7 @@ class ArmResponse:
         too. A missing file is an ArmResponseMissing naming `pns calibrate arm`."""
         path = Path(path)
         if not path.is_file():
-            hint = "" if task in (None, "striking") else f" --task {task}"
+            hint = "" if task is None else f" --task {task}"
             raise ArmResponseMissing(f"arm response {path} is missing; run `pns calibrate arm{hint}`")
         data = json.loads(path.read_text())
         response = cls.from_dict(data, str(path))
