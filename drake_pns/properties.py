@@ -143,11 +143,12 @@ class PropertySet:
 FRICTION_RANGE = (0.05, 0.3)
 MASS_RANGE = (0.02, 0.5)  # [kg]
 
-# The restitution range the training scene realises within 0.1 at the task's impact speeds,
-# masses and impact phases (point contact, TAMSI, h = 1/72 s; models/calibration/
-# restitution.json). Drake's discrete contact at this step does not reproduce a larger e
-# reliably (docs/PHYSICS.md); `pns check-physics` re-measures the error over this range.
-RESTITUTION_RANGES = {"striking": (0.0, 0.08), "edge_pushing": (0.0, 0.04)}
+# The restitution range the task's training scene realises within 0.1 at the task's impact
+# speeds, masses and impact phases (models/calibration/restitution.json; docs/PHYSICS.md):
+# Striking's free puck at 1/168 s realises [0, 0.168] (sampled [0, 0.16]); Edge Pushing's
+# planar 1/72 s scene [0, 0.04]. Drake's discrete contact does not reproduce a larger e
+# reliably; `pns check-physics` re-measures the error over this range.
+RESTITUTION_RANGES = {"striking": (0.0, 0.16), "edge_pushing": (0.0, 0.04)}
 
 
 def _object_set(task, shape):
