@@ -4,7 +4,7 @@ draws everything from default_rng([seed, i])):
 - ``no_exploration``: the switch forced at step 0, so the task policy acts on the estimator's
   estimate after one observation (its prior: nothing has been poked yet);
 - ``fixed_time``: the switch forced at a fixed time (``--fixed-time``, default the bundle's
-  minimum exploration time), whatever the uncertainty;
+  minimum exploration time, or 1.0 s for a bundle without one), whatever the uncertainty;
 - ``privileged``: the task policy with the true properties from the nominal start (no
   exploration; ``drake_pns.training.task_policy.evaluate_task_policy``, its own episode draw).
 
@@ -22,10 +22,12 @@ from drake_pns.bundle import BundleError, load_bundle
 from drake_pns.evaluation import run_episodes, summarize
 from drake_pns.tasks import TASKS, get_task
 
+DEFAULT_FIXED_TIME_S = 1.0  # [s], the fixed switch for a bundle without a minimum exploration time
+
 
 def baselines(checkpoints, task, episodes, seed, fixed_time=None, workers=0):
     bundle = load_bundle(checkpoints, task)
-    fixed = bundle.min_exploration_time_s if fixed_time is None else fixed_time
+    fixed = (bundle.min_exploration_time_s or DEFAULT_FIXED_TIME_S) if fixed_time is None else fixed_time
     out = {}
     for name, step in (("no_exploration", 0), ("fixed_time", get_task(task).control_steps(fixed))):
         records = run_episodes(
@@ -40,7 +42,9 @@ def baselines(checkpoints, task, episodes, seed, fixed_time=None, workers=0):
         }
     from drake_pns.training.task_policy import evaluate_task_policy
 
-    r = evaluate_task_policy(bundle.task_policy, task, episodes=episodes, seed=seed, num_workers=workers)
+    r = evaluate_task_policy(
+        bundle.task_policy, task, episodes=episodes, seed=seed, num_workers=workers, physics=bundle.physics
+    )
     out["privileged"] = {"success_rate": r["success_rate"], "episodes": r["episodes"]}
     return {"task": task, "checkpoints": str(checkpoints), "episodes": episodes, "seed": seed, **out}
 
@@ -52,7 +56,10 @@ def main(argv=None):
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--seed", type=int, default=20261213)
     ap.add_argument(
-        "--fixed-time", type=float, default=None, help="[s]; default the bundle's minimum exploration time"
+        "--fixed-time",
+        type=float,
+        default=None,
+        help="[s]; default the bundle's minimum exploration time (1.0 s without one)",
     )
     ap.add_argument("--workers", type=int, default=0)
     args = ap.parse_args(argv)

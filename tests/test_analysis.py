@@ -233,15 +233,16 @@ def test_baselines_of_the_shipped_striking_bundle(deploy_folders, script, capsys
     assert mod.main(["--checkpoints", str(shipped), "--episodes", "8", "--seed", "1", "--workers", "1"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     none, fixed, privileged = out["no_exploration"], out["fixed_time"], out["privileged"]
-    assert none["switch_step"] == 0 and fixed["switch_step"] == 24  # the bundle's 1 s minimum
-    # measured on these 8 episodes: success 6/8 without exploration, 8/8 after 1 s of it, 6/8 for
-    # the privileged policy (README, over 500: 0.57 without exploration, 0.88 privileged);
-    # exploring cuts the dynamic friction's RMSE from 0.081 to 0.028
+    assert none["switch_step"] == 0 and fixed["switch_step"] == 24  # 1.0 s: the bundle has no floor
+    # measured on these 8 episodes (free-puck checkpoints of 2026-12-15): success 5/8 without
+    # exploration, 6/8 after 1 s of it, 5/8 for the privileged policy (README, over 500: 0.72
+    # with the uncertainty switch, 0.69 privileged); exploring cuts the dynamic friction's RMSE
+    # from 0.081 to 0.031
     assert (
         fixed["per_property_rmse"]["dynamic_friction"] < 0.5 * none["per_property_rmse"]["dynamic_friction"]
     )
-    assert fixed["success_rate"] >= 7 / 8 and none["success_rate"] <= fixed["success_rate"]
-    assert privileged["episodes"] == 8 and privileged["success_rate"] >= 5 / 8
+    assert fixed["success_rate"] >= 5 / 8 and none["success_rate"] <= fixed["success_rate"]
+    assert privileged["episodes"] == 8 and privileged["success_rate"] >= 4 / 8
     assert (
         mod.main(
             ["--checkpoints", str(deploy_folders["striking"]), "--task", "edge_pushing", "--episodes", "1"]

@@ -57,11 +57,15 @@ def test_a_nested_mapping_keeps_the_values_it_does_not_name():
 @pytest.mark.parametrize("task", PRESET_TASKS)
 def test_preset_resolves_to_the_replace_chain_it_replaced(task):
     # tests/data/for_task_<task>.yaml: PipelineConfig.for_task dumped before the presets were
-    # files. Changed on purpose since: the physics section (checked below) and envs_per_plant,
-    # 4 then, 0 (= by the scene, 4 for the planar object) now.
+    # files. Changed on purpose since: the physics section (checked below), envs_per_plant
+    # (4 then, 0 = by the scene now) and, for Striking since its free-puck run, the PPO budget
+    # (1.5 M then) and the switch floor (1.0 s then; the paper's rule now).
     old = load_config(PipelineConfig, DATA / f"for_task_{task}.yaml")
     preset = PipelineConfig.for_task(task)
     tp, ex = preset.task_policy, preset.exploration
+    if task == "striking":
+        tp = replace(tp, total_env_steps=1_500_000)
+        preset = replace(preset, thresholds=replace(preset.thresholds, min_exploration_time_s=1.0))
     preset = replace(
         preset,
         physics=PhysicsConfig(),
@@ -97,7 +101,8 @@ def test_a_file_is_laid_over_the_task_preset(tmp_path):
     assert cfg.seed == 3
     assert cfg.task_policy.warm_start_steps == 256_000
     assert cfg.exploration.refit_episodes == 1024
-    assert cfg.thresholds.min_exploration_time_s == 1.0
+    assert cfg.thresholds.min_exploration_time_s == 0.0  # the paper's switch rule, no floor
+    assert cfg.task_policy.total_env_steps == 368_640
     assert cfg == replace(PipelineConfig.for_task("striking"), seed=3)
 
 
@@ -195,7 +200,8 @@ def _copies_4(cfg):
 
 
 def _striking_run():
-    return _copies_4(replace(PipelineConfig.for_task("striking"), physics=PhysicsConfig())).resolved()
+    # the free-puck run of 2026-12-15 is the preset itself
+    return PipelineConfig.for_task("striking").resolved()
 
 
 def _cartpole_run():

@@ -12,7 +12,11 @@ from drake_pns.scene.sim import SceneSim
 
 @pytest.fixture(scope="module")
 def sim():
-    return SceneSim("striking", "training")
+    # the scene Striking trains in (its pipeline preset's physics: the free puck at 1/168 s)
+    from drake_pns.training.pipeline import PipelineConfig
+
+    physics = PipelineConfig.for_task("striking").physics
+    return SceneSim("striking", "training", object_joint=physics.object_joint, time_step=physics.time_step)
 
 
 def props(**kw):

@@ -15,7 +15,8 @@ def test_tiny_config_keeps_the_presets_warm_starts_with_tiny_budgets(tmp_path):
     cfg = smoke_numbers.tiny_config("striking")
     assert cfg.task_policy.total_env_steps == 128 and cfg.exploration.total_env_steps == 128
     assert cfg.task_policy.warm_start_steps == 96 and cfg.exploration.refit_episodes == 8
-    assert cfg.thresholds.min_exploration_time_s == 1.0  # the preset's floor survives
+    assert cfg.thresholds.min_exploration_time_s == 0.0  # the paper's rule, as in the preset
+    assert cfg.physics.object_joint == "free"  # the preset's physics survives
     dump_config(cfg, tmp_path / "c.yaml")
     assert load_config(PipelineConfig, tmp_path / "c.yaml") == cfg
     assert smoke_numbers.tiny_config("edge_pushing").task_policy.warm_start_steps == 0

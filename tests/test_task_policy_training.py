@@ -60,13 +60,17 @@ def test_resume_after_an_interruption_logs_each_update_once(tmp_path):
 
 def test_shipped_privileged_policy_succeeds_on_a_fixed_episode_set():
     from drake_pns.bundle import load_task_policy
+    from drake_pns.training.pipeline import PipelineConfig
     from drake_pns.training.task_policy import evaluate_task_policy
 
     policy = load_task_policy(SHIPPED, "striking")
-    out = evaluate_task_policy(policy, "striking", episodes=8, num_envs=8, seed=0, num_workers=1)
-    # measured: 7 of these 8 episodes succeed (0.88 over 500 episodes, README); an untrained
-    # policy succeeds in none
-    assert out["episodes"] == 8 and out["success_rate"] >= 5 / 8
+    physics = PipelineConfig.for_task("striking").physics  # the scene it was trained in
+    out = evaluate_task_policy(
+        policy, "striking", episodes=8, num_envs=8, seed=0, num_workers=1, physics=physics
+    )
+    # measured (free-puck checkpoint of 2026-12-15): 6 of these 8 episodes succeed (0.69
+    # over 500 episodes, README); an untrained policy succeeds in none
+    assert out["episodes"] == 8 and out["success_rate"] >= 4 / 8
 
 
 def test_sensitivity_stage_counts_every_property_and_level(tmp_path):

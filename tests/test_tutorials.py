@@ -80,16 +80,15 @@ def test_tutorial_04_quick_trains_two_ppo_updates_and_evaluates(tmp_path):
 def test_tutorial_05_quick_deployed_episode_on_seed_0():
     result = tutorial("05_deployed_poke_and_strike.py").main(quick=True)  # the shipped checkpoints
     dt = 1.0 / 24.0
-    # measured: the gated uncertainty is under its threshold before the 1.0 s floor, which sets
-    # the switch at step 24 (1.00 s); the task policy's strike through the deployed arm's
-    # command path leaves the puck at rest at (0.223, -0.084) m, short of the target (0.35, 0)
-    # and out of the pusher's reach, which ends the episode at step 46 (1.92 s): no success, no
-    # failure
-    assert not result["switched"] and result["switch_reason"] == "min_time"
-    assert result["switch_time_s"] == pytest.approx(1.0, abs=dt + 1e-9)
+    # measured (free-puck checkpoints of 2026-12-15, no floor): every gated uncertainty is under
+    # its threshold at step 10 (0.42 s), the uncertainty rule switches; the strike through the
+    # deployed arm sends the puck past the target (0.35, 0) to rest at (0.438, -0.105) m, out of
+    # the pusher's reach, which ends the episode at step 39 (1.62 s): no success, no failure
+    assert result["switched"] and result["switch_reason"] == "uncertainty"
+    assert result["switch_time_s"] == pytest.approx(10 * dt, abs=dt + 1e-9)
     assert result["terminated_by"] == "outcome" and not result["success"] and not result["failure"]
-    assert result["sim_time_s"] == pytest.approx(46 * dt, abs=dt + 1e-9)
-    assert result["final_object_xy"] == pytest.approx([0.223, -0.084], abs=0.01)
+    assert result["sim_time_s"] == pytest.approx(39 * dt, abs=dt + 1e-9)
+    assert result["final_object_xy"] == pytest.approx([0.438, -0.105], abs=0.01)
 
 
 def test_restitution_figure(tmp_path):

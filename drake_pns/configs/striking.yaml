@@ -15,8 +15,9 @@ task_policy:
   warm_start_steps: 256000
   # The first 20 PPO updates train only the critic: its untrained noise would move the cloned actor.
   critic_warmup_updates: 20
-  # PPO fine-tuning budget after the warm start [env steps].
-  total_env_steps: 1500000
+  # PPO fine-tuning budget after the warm start [env steps]: cut from 1.5 M, in which PPO never beat the warm start
+  # (planar scene, three configurations; free puck: 0.69 -> 0.63 at update 50); best.pt stays the warm start (issue 13).
+  total_env_steps: 368640
   # Held-out episodes per evaluation choosing best.pt: 200, so the warm start is compared more finely.
   eval_episodes: 200
 exploration:
@@ -43,6 +44,3 @@ exploration:
     desired_kl: 0.005
     # Learning-rate cap of the adaptive schedule, for the same reason.
     max_learning_rate: 0.0003
-thresholds:
-  # Switch floor [s]: before 1.0 s the puck is often still carried or sliding; the task policy knows it at rest.
-  min_exploration_time_s: 1.0

@@ -44,7 +44,13 @@ class RestitutionMap:
     def dissipation(self, e):
         lo, hi = self.e_range
         # A request within E_TOLERANCE of the realised range is served by its end (an error far
-        # below the 0.1 the physics checks allow).
+        # below the 0.1 the physics checks allow). A legacy scene whose map says so
+        # (meta "above_range": "clamp") serves a request above its range by its largest e: the
+        # planar 1/72 s Striking scene, kept for speed in tests, realises e only to 0.126 while
+        # Striking samples [0, 0.16] for its free-puck scene; `pns check-physics` measures the
+        # error this leaves (docs/PHYSICS.md).
+        if e > hi + E_TOLERANCE and self.meta.get("above_range") == "clamp":
+            return float(self.dissipations[int(np.argmax(self.restitutions))])
         if not (lo - E_TOLERANCE <= e <= hi + E_TOLERANCE):
             raise CalibrationError(
                 f"restitution {e:g} is outside the range [{lo:.3f}, {hi:.3f}] this scene realises"

@@ -2,9 +2,9 @@ task: striking
 seed: 0
 time_cap_s: 2.5
 physics:
-  object_joint: planar
-  time_step: 0.0
-  arm_response: false
+  object_joint: free
+  time_step: 0.005952380952380952
+  arm_response: true
 task_policy:
   vec:
     env:
@@ -26,13 +26,13 @@ task_policy:
       exploration_max_forward: 0.0
       exploration_start_probability: 0.0
       exploration_start_max_s: 2.5
-      object_joint: planar
-      arm_response: false
-      time_step: 0.0
+      object_joint: free
+      arm_response: true
+      time_step: 0.005952380952380952
     num_envs: 256
     num_workers: 0
     seed: 0
-    envs_per_plant: 4
+    envs_per_plant: 0
   ppo:
     learning_rate: 0.0003
     num_epochs: 8
@@ -50,7 +50,7 @@ task_policy:
     schedule: adaptive
     final_fraction: 0.1
   rollout_steps: 16
-  total_env_steps: 1500000
+  total_env_steps: 368640
   checkpoint_every: 10
   success_window: 10
   eval_every: 50
@@ -100,13 +100,13 @@ exploration:
       exploration_max_forward: 0.15
       exploration_start_probability: 0.0
       exploration_start_max_s: 2.5
-      object_joint: planar
-      arm_response: false
-      time_step: 0.0
+      object_joint: free
+      arm_response: true
+      time_step: 0.005952380952380952
     num_envs: 128
     num_workers: 0
     seed: 1
-    envs_per_plant: 4
+    envs_per_plant: 0
   ppo:
     learning_rate: 0.0003
     num_epochs: 4
@@ -156,4 +156,4 @@ thresholds:
   seed: 4242
   q: 90.0
   min_switch_step: 0
-  min_exploration_time_s: 1.0
+  min_exploration_time_s: 0.0
