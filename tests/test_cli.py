@@ -28,11 +28,12 @@ def test_demo_headless_json_and_html(tmp_path):
         "com_x",
         "com_y",
     }
-    # seed 3's scripted poke and strike, measured: the puck slides past the target and comes to
-    # rest at (0.453, 0.091) m after 55 control steps (2.29 s); not a failure, not a success
-    assert not summary["success"] and not summary["failure"]
-    assert summary["object_final_xy_m"] == pytest.approx([0.453, 0.091], abs=0.01)
-    assert summary["sim_time_s"] == pytest.approx(55 / 24, abs=1.5 / 24)
+    # seed 3's scripted poke and strike, measured (restitution sampled in [0, 0.16] since
+    # 2026-12-15): the puck comes to rest in the target at (0.382, 0.092) m after 49 control
+    # steps (2.04 s): a success
+    assert summary["success"] and not summary["failure"]
+    assert summary["object_final_xy_m"] == pytest.approx([0.382, 0.092], abs=0.01)
+    assert summary["sim_time_s"] == pytest.approx(49 / 24, abs=1.5 / 24)
     assert html.stat().st_size > 100_000 and "<html" in html.read_text()[:2000].lower()
 
 

@@ -204,7 +204,8 @@ def _probe_from_rest(env, rng, properties, steps):
 
 
 def test_exploration_starts_begin_where_the_probe_leaves_the_object():
-    base = EnvConfig(task="striking", object_joint="free", observation_noise=False)
+    # the free puck at Striking's 1/168 s (its restitution map covers the sampled [0, 0.16])
+    base = EnvConfig(task="striking", object_joint="free", time_step=1.0 / 168.0, observation_noise=False)
     env = ManipulationEnv(replace(base, exploration_start_probability=1.0, exploration_start_max_s=1.0))
     plain = ManipulationEnv(base)
     rng = np.random.default_rng(4)

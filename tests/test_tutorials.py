@@ -42,7 +42,8 @@ def test_tutorial_02_quick_properties_do_what_they_say():
     }
     assert lines[("dynamic_friction", 0.05)] > 5 * lines[("dynamic_friction", 0.3)]  # slides ~ 1 / mu
     assert lines[("static_friction", 0.05)] == lines[("static_friction", 0.3)]  # no effect in Drake
-    assert lines[("restitution", 0.08)] > lines[("restitution", 0.0)] + 0.03
+    # the sampled range's ends, [0, 0.16] (measured e 0.000 and 0.153 at 0.5 m/s, hydroelastic)
+    assert lines[("restitution", 0.16)] > lines[("restitution", 0.0)] + 0.08
     assert lines[("com_y", 0.028)] > 45.0 and lines[("com_x", 0.028)] < 5.0  # off the strike line it turns
 
 
