@@ -37,6 +37,20 @@ def _add_backend_flags(parser):
     )
 
 
+def _check_time_step(time_step):
+    """ConfigError for a --time-step [s] the training plant cannot take (EnvConfig's check)."""
+    if time_step is not None:
+        from drake_pns.config import EnvConfig
+
+        EnvConfig(time_step=time_step)
+
+
+def _add_scene_flags(parser, joint_help, step_help, joint_default="planar"):
+    """--object-joint and --time-step: the training scene a command measures (EnvConfig's)."""
+    parser.add_argument("--object-joint", choices=["planar", "free"], default=joint_default, help=joint_help)
+    parser.add_argument("--time-step", type=_seconds, default=None, metavar="SECONDS", help=step_help)
+
+
 def _seconds(text):
     """A time [s] given as a number or a fraction such as 1/144."""
     num, _, den = text.partition("/")
@@ -50,10 +64,7 @@ def cmd_check_physics(args):
     from drake_pns.scene.checks import check_physics
 
     tasks = [args.task] if args.task else ["striking", "edge_pushing"]
-    if args.time_step is not None:
-        from drake_pns.config import EnvConfig
-
-        EnvConfig(time_step=args.time_step)  # the same validation as the config field
+    _check_time_step(args.time_step)
     result = check_physics(
         tasks=tasks,
         progress=lambda m: print(m, file=sys.stderr, flush=True),
@@ -100,10 +111,7 @@ def cmd_calibrate(args):
         return 0
     from drake_pns.scene.restitution_calibration import calibrate_all
 
-    if args.time_step is not None:
-        from drake_pns.config import EnvConfig
-
-        EnvConfig(time_step=args.time_step)  # the same validation as the config field
+    _check_time_step(args.time_step)
     fidelities = ("training", "hifi") if args.scene == "all" else (args.scene,)
     tasks = [args.task] if args.task else ["striking", "edge_pushing"]
     calibrate_all(
@@ -521,18 +529,10 @@ def build_parser():
     c = sub.add_parser("check-physics", help="measure what each physical property does in every scene")
     c.add_argument("--task", choices=list(TASKS))
     c.add_argument("--json", action="store_true", help="print one JSON object as the last line")
-    c.add_argument(
-        "--object-joint",
-        choices=["planar", "free"],
-        default="planar",
-        help="the training scene's object: planar joints (default) or a free body (EnvConfig.object_joint)",
-    )
-    c.add_argument(
-        "--time-step",
-        type=_seconds,
-        default=None,
-        metavar="SECONDS",
-        help="the training scene's time step [s] (default 1/72; must divide 1/24 s), e.g. 1/144",
+    _add_scene_flags(
+        c,
+        "the training scene's object: planar joints (default) or a free body (EnvConfig.object_joint)",
+        "the training scene's time step [s] (default 1/72; must divide 1/24 s), e.g. 1/144",
     )
     c.set_defaults(func=cmd_check_physics)
 
@@ -548,7 +548,9 @@ def build_parser():
         "response to strike and poke commands (models/calibration/arm_response.json)",
     )
     c.add_argument(
-        "--task", choices=["striking", "edge_pushing"], help="restitution: one task (default both)"
+        "--task",
+        choices=["striking", "edge_pushing"],
+        help="restitution: one task (default both); arm: whose arm setup (default striking)",
     )
     c.add_argument(
         "--scene",
@@ -556,18 +558,10 @@ def build_parser():
         default="all",
         help="restitution: which scenes to re-measure (default all)",
     )
-    c.add_argument(
-        "--object-joint",
-        choices=["planar", "free"],
-        default="planar",
-        help="restitution: the training scene's object (EnvConfig.object_joint); its own calibration key",
-    )
-    c.add_argument(
-        "--time-step",
-        type=_seconds,
-        default=None,
-        metavar="SECONDS",
-        help="restitution: the training scene's time step [s] (default 1/72), e.g. 1/168",
+    _add_scene_flags(
+        c,
+        "restitution: the training scene's object (EnvConfig.object_joint); its own calibration key",
+        "restitution: the training scene's time step [s] (default 1/72), e.g. 1/168",
     )
     c.add_argument("--mount", help="arm: iiwa mount (default: the Striking task's, side)")
     c.add_argument(
@@ -587,13 +581,11 @@ def build_parser():
     e.add_argument(
         "--envs-per-plant", type=int, default=0, help="training scenes per plant (0 = by the scene)"
     )
-    e.add_argument(
-        "--object-joint",
-        choices=["planar", "free"],
-        help="training object (default: the task preset's physics)",
-    )
-    e.add_argument(
-        "--time-step", type=_seconds, metavar="SECONDS", help="training time step [s] (default: the preset's)"
+    _add_scene_flags(
+        e,
+        "training object (default: the task preset's physics)",
+        "training time step [s] (default: the preset's)",
+        joint_default=None,
     )
     e.add_argument(
         "--profile",

@@ -18,10 +18,9 @@ def test_bad_backends_are_errors():
         check_address("127.0.0.1:1", timeout_s=1.0)
 
 
-def test_cli_names_what_to_do_for_an_unreachable_cluster(deploy_folders, capsys):
-    from drake_pns.cli import main
-
-    args = [
+def _ray_evaluate(deploy_folders):
+    """`pns evaluate` of one episode of the untrained Striking bundle on the ray backend."""
+    return [
         "evaluate",
         "--checkpoints",
         str(deploy_folders["striking"]),
@@ -30,6 +29,12 @@ def test_cli_names_what_to_do_for_an_unreachable_cluster(deploy_folders, capsys)
         "--backend",
         "ray",
     ]
+
+
+def test_cli_names_what_to_do_for_an_unreachable_cluster(deploy_folders, capsys):
+    from drake_pns.cli import main
+
+    args = _ray_evaluate(deploy_folders)
     assert main([*args, "--ray-address", "127.0.0.1:1"]) == 2
     assert "ray start --head" in capsys.readouterr().err
 
@@ -47,15 +52,7 @@ def test_cli_without_ray_installed_says_how_to_install_it(deploy_folders, capsys
         return real_import(name, *a, **k)
 
     monkeypatch.setattr(builtins, "__import__", no_ray)
-    args = [
-        "evaluate",
-        "--checkpoints",
-        str(deploy_folders["striking"]),
-        "--episodes",
-        "1",
-        "--backend",
-        "ray",
-    ]
+    args = _ray_evaluate(deploy_folders)
     assert main(args) == 2
     assert 'pip install -e ".[ray]"' in capsys.readouterr().err
 
