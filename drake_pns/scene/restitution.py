@@ -15,6 +15,7 @@ import numpy as np
 
 from drake_pns.io import write_json_atomic
 from drake_pns.scene.models import MODELS_DIR
+from drake_pns.scene.training import TRAINING_TIME_STEP
 
 CALIBRATION_FILE = MODELS_DIR / "calibration" / "restitution.json"
 
@@ -70,9 +71,6 @@ def save_restitution_maps(maps, path=CALIBRATION_FILE):
     write_json_atomic(path, data)
 
 
-DEFAULT_TRAINING_TIME_STEP = 1.0 / 72.0  # [s], scene/training.py's TRAINING_TIME_STEP
-
-
 def scene_key(task, fidelity, object_joint="planar", time_step=None):
     """The calibration's key of one scene. The restitution a dissipation produces depends on
     the time step and the object's joints, so every training variant has its own entry: the
@@ -81,8 +79,8 @@ def scene_key(task, fidelity, object_joint="planar", time_step=None):
     one key per task."""
     if fidelity != "training":
         return f"{task}/{fidelity}"
-    h = DEFAULT_TRAINING_TIME_STEP if not time_step else float(time_step)
-    if object_joint == "planar" and abs(h - DEFAULT_TRAINING_TIME_STEP) < 1e-12:
+    h = TRAINING_TIME_STEP if not time_step else float(time_step)
+    if object_joint == "planar" and abs(h - TRAINING_TIME_STEP) < 1e-12:
         return f"{task}/training"
     return f"{task}/training/{object_joint}@{1.0 / h:.0f}Hz"
 
