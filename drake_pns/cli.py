@@ -219,6 +219,7 @@ def cmd_sim2sim(args):
     from drake_pns.demo import DemoError, load_demo_bundle
     from drake_pns.deploy.evaluate import evaluate_deployed
     from drake_pns.evaluation import evaluate_one_shot
+    from drake_pns.parallel import use_backend
 
     if args.episodes < 1:
         print("pns: error: --episodes must be >= 1", file=sys.stderr)
@@ -240,27 +241,28 @@ def cmd_sim2sim(args):
         return 2
     worlds = [w for w in SIM2SIM_WORLDS if w in worlds]
     summaries, records = {}, {}
-    for sim in worlds:
-        if sim == "iiwa":
-            evaluate, extra = evaluate_deployed, {"max_time_s": args.max_time}
-        else:
-            evaluate, extra = evaluate_one_shot, {"fidelity": sim}
-        bar = tqdm(total=args.episodes, desc=f"sim2sim ({sim})", unit="episode", file=sys.stderr)
+    with use_backend(backend):  # one Ray connection for the three worlds
+        for sim in worlds:
+            if sim == "iiwa":
+                evaluate, extra = evaluate_deployed, {"max_time_s": args.max_time}
+            else:
+                evaluate, extra = evaluate_one_shot, {"fidelity": sim}
+            bar = tqdm(total=args.episodes, desc=f"sim2sim ({sim})", unit="episode", file=sys.stderr)
 
-        def progress(done, total, bar=bar):
-            bar.n = done
-            bar.refresh()
+            def progress(done, total, bar=bar):
+                bar.n = done
+                bar.refresh()
 
-        summaries[sim], records[sim] = evaluate(
-            bundle,
-            episodes=args.episodes,
-            seed=args.seed,
-            workers=args.workers,
-            progress=progress,
-            backend=backend,
-            **extra,
-        )
-        bar.close()
+            summaries[sim], records[sim] = evaluate(
+                bundle,
+                episodes=args.episodes,
+                seed=args.seed,
+                workers=args.workers,
+                progress=progress,
+                backend=backend,
+                **extra,
+            )
+            bar.close()
     result = sim2sim_result(args, bundle, summaries, records)
     if args.json:
         _print_json(result)

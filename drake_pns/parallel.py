@@ -55,12 +55,22 @@ def current_backend():
 @contextlib.contextmanager
 def use_backend(backend):
     """Within the block, run_parallel and VecEnv default to `backend` (the CLI's --backend): the
-    training stages, sweeps and evaluations inside need no backend argument of their own."""
+    training stages, sweeps and evaluations inside need no backend argument of their own. A ray
+    backend is connected once for the whole block (a local instance takes 10-25 s to start), so
+    the VecEnvs and episode pools inside reuse it instead of each starting and stopping one."""
     _CURRENT.append(backend)
+    started = backend.kind == "ray" and connect_ray(import_ray(), backend.address)
     try:
         yield backend
     finally:
         _CURRENT.pop()
+        if started:
+            import_ray().shutdown()
+
+
+def ray_cpus(ray):
+    """CPUs of the connected Ray cluster (at least 1): the default worker count there."""
+    return int(ray.cluster_resources().get("CPU", 1))
 
 
 def run_parallel(
@@ -152,8 +162,7 @@ def _run_ray(run_one, jobs, initializer, initargs, workers, progress, address):
 
     started = connect_ray(ray, address)
     try:
-        cpus = int(ray.cluster_resources().get("CPU", 1))
-        workers = max(1, min(workers or cpus, len(jobs)))
+        workers = max(1, min(workers or ray_cpus(ray), len(jobs)))
         actor = ray.remote(num_cpus=1)(_Actor)
         pool = ActorPool([actor.remote(initializer, initargs) for _ in range(workers)])
         return _collect(pool.map(lambda a, job: a.run.remote(run_one, job), jobs), len(jobs), progress)

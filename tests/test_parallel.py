@@ -94,7 +94,12 @@ def test_rollout_workers_on_ray_step_the_same_environments():
 
     with VecEnv(cfg) as env:
         local = run(env)
-    with use_backend(Backend("ray")), VecEnv(cfg) as env:
-        assert env.backend.kind == "ray" and len(env.ranges) == 2
-        on_ray = run(env)
+    import ray
+
+    with use_backend(Backend("ray")):
+        with VecEnv(cfg) as env:
+            assert env.backend.kind == "ray" and len(env.ranges) == 2
+            on_ray = run(env)
+        assert ray.is_initialized()  # the block's connection outlives each VecEnv
+    assert not ray.is_initialized()  # and ends with the block
     assert torch.equal(local, on_ray)

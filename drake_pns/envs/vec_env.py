@@ -33,7 +33,7 @@ import torch
 
 from drake_pns.config import VecEnvConfig, check_plant_copies, plant_copies
 from drake_pns.envs.worker import EnvBatch, RayBatch, worker_main
-from drake_pns.parallel import connect_ray, current_backend, import_ray
+from drake_pns.parallel import connect_ray, current_backend, import_ray, ray_cpus
 
 log = logging.getLogger(__name__)
 
@@ -153,8 +153,7 @@ class VecEnv:
             ray = import_ray()
             self._ray_started = connect_ray(ray, self.backend.address)
             self._actor_cls = ray.remote(num_cpus=1)(RayBatch)
-            cpus = int(ray.cluster_resources().get("CPU", 1))
-            workers = config.num_workers or cpus
+            workers = config.num_workers or ray_cpus(ray)
         else:
             workers = config.num_workers or os.cpu_count() or 1
         self.ranges = _split(config.num_envs, min(workers, config.num_envs), plant_copies(config))
