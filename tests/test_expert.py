@@ -15,6 +15,7 @@ from drake_pns.bundle import make_task_policy
 from drake_pns.config import EnvConfig, VecEnvConfig
 from drake_pns.envs.expert import (
     CONTACT,
+    SETTLE_STEPS,
     STOP,
     STRIKE,
     STRIKE_GAP,
@@ -22,8 +23,11 @@ from drake_pns.envs.expert import (
     SlideModel,
     StrikeExpert,
     calibrate_slide_model,
+    final_speed,
     fit_slide_model,
+    room_speed,
     slide_features,
+    stopping_distance,
 )
 from drake_pns.learning.checkpoints import load_checkpoint
 from drake_pns.learning.imitation import clone_task_actor
@@ -73,7 +77,11 @@ def test_expert_lines_up_strikes_at_the_model_speed_and_stops():
     a = expert(np.array([[0.0, 0.0, 0.0, -0.2, 0.0]]), props[None], goal)[0]
     assert a[0] > 0 and abs(a[1]) < 1e-12 and expert.phase[0] == 0
     assert math.isclose(np.linalg.norm(a) * 1.2, 0.6)
-    # at the line-up point: strike along +x at sqrt(2 mu g d / k), d from release to the goal
+    # at the line-up point: it waits there SETTLE_STEPS steps, then strikes along +x at
+    # sqrt(2 mu g d / k), d from release to the goal
+    for _ in range(SETTLE_STEPS - 1):
+        a = expert(np.array([[0.0, 0.0, 0.0, lineup_x, 0.0]]), props[None], goal)[0]
+        assert expert.phase[0] == 0 and np.linalg.norm(a) < 1e-9
     a = expert(np.array([[0.0, 0.0, 0.0, lineup_x, 0.0]]), props[None], goal)[0]
     release_x = STRIKE_STOP_X + CONTACT
     v = math.sqrt(2 * 0.1 * layout.GRAVITY * (0.35 - release_x) / 0.7)
@@ -84,15 +92,34 @@ def test_expert_lines_up_strikes_at_the_model_speed_and_stops():
         and abs(a[1]) < 1e-12
     )
     assert math.isclose(expert.record[0]["carry"], STRIKE_STOP_X - lineup_x - STRIKE_GAP)
-    steps = 1
+    # a pusher that tracks its command: full-speed steps while the next step and the stopping
+    # distance fit before STRIKE_STOP_X, one slower last step, then still
+    x, dt, commands = lineup_x, 1.0 / 24.0, []
     while expert.phase[0] == STRIKE:
-        a = expert(np.array([[0.0, 0.0, 0.0, lineup_x, 0.0]]), props[None], goal)[0]
-        steps += 1
-    # it drives the planned distance (to x = STRIKE_STOP_X), then stays still
-    assert expert.phase[0] == STOP and np.all(a == 0)
-    assert math.ceil((STRIKE_STOP_X - lineup_x) / (v / 24.0)) == steps
+        x += a[0] * 1.2 * dt
+        commands.append(a[0] * 1.2)
+        a = expert(np.array([[0.0, 0.0, 0.0, x, 0.0]]), props[None], goal)[0]
+    commands.append(a[0] * 1.2)
+    assert expert.phase[0] == STOP and all(math.isclose(c, v) for c in commands[:-1])
+    assert 0.0 < commands[-1] < v
+    # the expert's model of the last step: the speed moves from v to the command, then stops
+    x_rest = x + (v + commands[-1]) / 2 * dt + stopping_distance(commands[-1])
+    assert abs(x_rest - STRIKE_STOP_X) < 1e-6  # the last command uses the room exactly
+    a = expert(np.array([[0.0, 0.0, 0.0, x, 0.0]]), props[None], goal)[0]
+    assert np.all(a == 0)
     expert.reset()
     assert expert.phase[0] == 0 and expert.record[0] == {}
+
+
+def test_expert_strike_speed_leaves_room_to_stop():
+    """A puck far ahead leaves a short travel: the strike speed is capped so that one step at it
+    and the arm's stopping distance fit (room_speed), and final_speed solves its equation."""
+    for travel in (0.04, 0.08, 0.2):
+        v = room_speed(travel, 1.0 / 24.0)
+        assert math.isclose(v / 24.0 + stopping_distance(v), travel, rel_tol=1e-9)
+    u = final_speed(0.05, 0.8, 1.0 / 24.0)
+    assert math.isclose((0.8 + u) / 48.0 + stopping_distance(u), 0.05, rel_tol=1e-9)
+    assert final_speed(0.01, 0.8, 1.0 / 24.0) == 0.0
 
 
 def test_expert_aims_against_the_drift_of_an_off_centre_com():

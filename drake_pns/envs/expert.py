@@ -5,10 +5,18 @@ reads what the privileged task policy reads, the noisy observation [puck x, y, y
 the true properties (physical units) and the goal, and strikes once:
 
 1. **line up**: drive the pusher (P-control, at most APPROACH_SPEED) to the point STRIKE_GAP
-   behind the puck on the line from the puck to the aim point;
-2. **strike**: drive along that line at a constant speed v until the pusher has reached
-   STRIKE_STOP_X (or carried the puck at least 1 cm), then
-3. **stop** dead and stay: the puck slides free and decelerates by its dynamic friction.
+   behind the puck on the line from the puck to the aim point, until it has been there
+   SETTLE_STEPS steps;
+2. **strike**: drive along that line at a constant speed v, closed on the observed pusher: the
+   command stays on while the pusher, one more control step at v and the arm's stopping
+   distance v STOP_LEAD_S + v^2 / (2 STOP_DECEL) further, stays short of STRIKE_STOP_X; then
+3. **stop** and stay: the puck slides free and decelerates by its dynamic friction.
+
+The run-up (STRIKE_GAP), the settling and the closed-loop stop are for an arm that lags
+its command (`EnvConfig.arm_response`): with a 1 cm run-up, an approach at full speed into the
+line-up point and a strike timed on the commanded speed, the lagging pusher hit the puck during
+the line-up and stopped its strike a step or two early, several centimetres short of
+STRIKE_STOP_X (docs/EXPERIMENTS.md, session 6).
 
 The speed comes from a slide model fitted on Drake rollouts (`calibrate_slide_model`): the puck
 slides d = k v^2 / (2 mu_d g) from where the pusher releases it, with the factor k a linear
@@ -28,16 +36,45 @@ from drake_pns.tasks import STRIKING, get_task
 
 STRIKE_STOP_X = 0.14
 """Pusher x where the strike stops [m] (the workspace ends at 0.15 m)."""
-STRIKE_GAP = 0.01
-"""Gap between the pusher and the puck at the line-up point [m]."""
+STRIKE_GAP = 0.03
+"""Gap between the pusher and the puck at the line-up point [m]: the run-up in which the lagging
+arm reaches the strike speed (about 3 cm at its measured 17-20 m/s^2 to 1 m/s)."""
 MIN_CARRY = 0.01
 """The strike carries the puck at least this far past first contact [m]."""
 ALIGN_TOLERANCE = 0.006
-"""The strike starts when the pusher is this close to the line-up point [m] (observed)."""
+"""The strike starts when the pusher is this close to the line-up point [m] (observed)..."""
+SETTLE_STEPS = 2
+"""...for this many consecutive steps (the lagging tip has come to rest there)."""
 APPROACH_SPEED = 0.6
 """Largest line-up speed [m/s]."""
 APPROACH_GAIN = 12.0
 """Line-up P gain [1/s]."""
+STOP_LEAD_S = 0.02
+"""The arm's delay in the strike's stopping distance [s] (measured 12-15 ms, arm_response.json)."""
+STOP_DECEL = 15.0
+"""The arm's braking in the strike's stopping distance [m/s^2] (measured 16-20)."""
+
+
+def stopping_distance(v):
+    """How far the pusher goes after a strike at v [m/s] is commanded to stop [m]."""
+    return v * STOP_LEAD_S + v * v / (2.0 * STOP_DECEL)
+
+
+def final_speed(room, speed, dt):
+    """The command u [m/s] for a last step `dt` [s] from `speed` [m/s] that leaves the pusher at
+    rest within `room` [m]: (speed + u) dt / 2 + stopping_distance(u) = room (0 when none fits)."""
+    c = speed * dt / 2.0 - room
+    if c >= 0.0:
+        return 0.0
+    a, b = 1.0 / (2.0 * STOP_DECEL), STOP_LEAD_S + dt / 2.0
+    return (-b + math.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
+
+
+def room_speed(travel, dt):
+    """The largest strike speed [m/s] for which one control step `dt` [s] at it and the stopping
+    distance fit in `travel` [m]: v dt + stopping_distance(v) = travel."""
+    b = dt + STOP_LEAD_S
+    return STOP_DECEL * (-b + math.sqrt(b * b + 2.0 * max(travel, 0.0) / STOP_DECEL))
 CONTACT = STRIKING.object.half_extent + layout.PUSHER_RADIUS
 """Pusher-to-puck centre distance at contact [m] (as envs.scripted's probe reach)."""
 FEATURE_NAMES = (
@@ -137,6 +174,10 @@ class StrikeExpert:
         self.direction = np.zeros((num_envs, 2))
         self.speed = np.zeros(num_envs)
         self.left = np.zeros(num_envs)
+        self.start = np.zeros((num_envs, 2))
+        self.settled = np.zeros(num_envs, dtype=int)
+        self.done = np.zeros(num_envs)  # strike progress along its direction at the last step [m]
+        self.steps = np.zeros(num_envs, dtype=int)  # strike steps so far
         self.speed_scale = np.ones(num_envs)
         self.record = [dict() for _ in range(num_envs)]  # per strike: what the calibration needs
         self._idx = {
@@ -146,6 +187,7 @@ class StrikeExpert:
     def reset(self, mask=None):
         mask = np.ones(self.phase.shape, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
         self.phase[mask] = ALIGN
+        self.settled[mask] = 0
         for i in np.flatnonzero(mask):
             self.record[i] = {}
 
@@ -172,7 +214,9 @@ class StrikeExpert:
             a = aim - puck
             a = a / max(float(np.linalg.norm(a)), 1e-6)
             to_lineup = puck - a * (CONTACT + STRIKE_GAP) - pusher
-            if np.linalg.norm(to_lineup) >= ALIGN_TOLERANCE:
+            dist = float(np.linalg.norm(to_lineup))
+            self.settled[i] = self.settled[i] + 1 if dist < ALIGN_TOLERANCE else 0
+            if self.settled[i] < SETTLE_STEPS:
                 v = APPROACH_GAIN * to_lineup
                 n = float(np.linalg.norm(v))
                 return (v * (APPROACH_SPEED / n) if n > APPROACH_SPEED else v) / self.max_speed
@@ -181,11 +225,13 @@ class StrikeExpert:
             release = pusher + a * (travel + CONTACT)
             slide = float(np.linalg.norm(aim - release))
             mu, e, m = (props[self._idx[n]] for n in ("dynamic_friction", "restitution", "mass"))
+            v_max = min(self.max_speed, room_speed(travel, self.dt))
             v = 0.5
             for _ in range(6):  # k depends (weakly) on v: fixed-point iteration
                 k = self.model.factor(slide_features(mu, e, m, along, across, v, carry)) * self.speed_scale[i]
-                v = min(self.max_speed, math.sqrt(2.0 * mu * layout.GRAVITY * slide / max(float(k), 0.05)))
+                v = min(v_max, math.sqrt(2.0 * mu * layout.GRAVITY * slide / max(float(k), 0.05)))
             self.phase[i], self.direction[i], self.speed[i], self.left[i] = STRIKE, a, v, travel
+            self.start[i], self.done[i], self.steps[i] = pusher, 0.0, 0
             self.record[i] = {
                 "mu": mu,
                 "e": e,
@@ -197,10 +243,23 @@ class StrikeExpert:
                 "direction": a.copy(),
             }
         if self.phase[i] == STRIKE:
-            self.left[i] -= self.speed[i] * self.dt
-            if self.left[i] > 0.0:
-                return self.direction[i] * self.speed[i] / self.max_speed
+            v = self.speed[i]
+            done = float((pusher - self.start[i]) @ self.direction[i])
+            # the pusher's speed over the next step: the observed one, raised by the arm's
+            # acceleration, at most v (the observed speed is 0 on the strike's first step)
+            seen = 0.0 if self.steps[i] == 0 else (done - self.done[i]) / self.dt
+            ahead = min(v, max(seen, 0.0) + STOP_DECEL * self.dt)
+            self.done[i], self.steps[i] = done, self.steps[i] + 1
+            # on while one more step and the stopping distance keep the pusher short of the
+            # planned travel (v <= room_speed(travel) lets the first step always drive)
+            if done + ahead * self.dt + stopping_distance(ahead) <= self.left[i]:
+                return self.direction[i] * v / self.max_speed
+            # the last step: the command the pusher can slow to within the room left (the puck,
+            # which the braking pusher releases, keeps the speed it had)
             self.phase[i] = STOP
+            last = final_speed(self.left[i] - done, ahead, self.dt)
+            if last > 0.0:
+                return self.direction[i] * min(last, v) / self.max_speed
         return np.zeros(2)
 
 
