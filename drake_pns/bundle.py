@@ -116,11 +116,13 @@ CARTPOLE_OBS_SCALE = (1.0, 1.0, 0.5, 1.0)
 rough size (track limit 3 m, pole limit pi/2 rad); the policy divides by it."""
 
 
-def make_task_policy(task, init_std=1.0):
+def make_task_policy(task, init_std=1.0, *, stack=None, property_input="privileged"):
     """A freshly initialised TaskPolicyNet for `task` (draws from torch's global RNG): the
     manipulation tasks read the 5-vector observation (scaled by OBS_SCALE) and the goal
-    (centred on the target, 0.05 m scale); CartPole reads its 4-vector state and no goal."""
+    (centred on the target, 0.05 m scale); CartPole reads its 4-vector state and no goal.
+    `stack` and `property_input`: TaskPolicyNet's (the baselines' variants)."""
     pset = property_set(task)
+    variant = dict(stack=stack, property_input=property_input)
     if task == CARTPOLE:
         from drake_pns.envs.cartpole import CartPoleEnv  # its dims; imports pydrake, CartPole only
 
@@ -131,6 +133,7 @@ def make_task_policy(task, init_std=1.0):
             goal_dim=0,
             obs_std=torch.tensor(CARTPOLE_OBS_SCALE),
             init_std=init_std,
+            **variant,
         )
     L = get_task(task).layout
     return TaskPolicyNet(
@@ -141,6 +144,7 @@ def make_task_policy(task, init_std=1.0):
         goal_mean=torch.tensor(L.target_center),
         goal_std=torch.tensor([0.05, 0.05]),
         init_std=init_std,
+        **variant,
     )
 
 

@@ -213,6 +213,38 @@ def cmd_demo(args):
     return 0
 
 
+def _int_list(text, flag):
+    from drake_pns.config import ConfigError
+
+    try:
+        return tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise ConfigError(f"{flag} {text!r}: comma-separated integers") from None
+
+
+def cmd_baselines(args):
+    from drake_pns.baselines import METHODS, BaselinesConfig, run_baselines
+    from drake_pns.bundle import shipped_checkpoints
+
+    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip()) if args.methods else METHODS
+    config = BaselinesConfig(
+        task=args.task,
+        run_dir=args.run_dir or f"runs/{args.task}",
+        methods=methods,
+        seeds=_int_list(args.seeds, "--seeds"),
+        episodes=args.episodes,
+        seed=args.seed,
+        budget_env_steps=args.budget,
+        workers=args.workers,
+    )
+    out = args.out or str(shipped_checkpoints(args.task) / "results.json")
+    results = run_baselines(config, out, log=lambda m: print(m, file=sys.stderr, flush=True))
+    print(f"results: {out}", file=sys.stderr)
+    if args.json:
+        _print_json(results)
+    return 0
+
+
 def cmd_sim2sim(args):
     from tqdm import tqdm
 
@@ -715,6 +747,22 @@ def build_parser():
     )
     c.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     c.set_defaults(func=cmd_sim2sim)
+
+    c = sub.add_parser(
+        "baselines",
+        help="the paper's comparisons: train each method on our budget, evaluate all on the same episodes",
+    )
+    c.add_argument("--task", default="striking", choices=["striking", "edge_pushing"])
+    c.add_argument("--run-dir", help="our reference pipeline run (default runs/<task>)")
+    c.add_argument("--methods", help="comma-separated (default every built one; drake_pns.baselines)")
+    c.add_argument("--seeds", default="0", help="comma-separated training seeds (default 0)")
+    c.add_argument("--episodes", type=int, default=500)
+    c.add_argument("--seed", type=int, default=424242, help="evaluation seed (the same episodes for all)")
+    c.add_argument("--budget", type=int, default=0, help="env steps per method and seed (0 = the reference run's)")
+    c.add_argument("--out", help="results file (default models/checkpoints/<task>/results.json)")
+    c.add_argument("--workers", type=int, default=0, help="0 = one per core")
+    c.add_argument("--json", action="store_true", help="print the results as one JSON object as the last line")
+    c.set_defaults(func=cmd_baselines)
     return p
 
 

@@ -259,3 +259,38 @@ def test_iiwa_failure_classes(script):
     assert mod.classify("striking", {"success": False, "failure": True, "log": log_in}) == "object_out"
     assert mod.classify("striking", {"success": True, "failure": False, "log": log_in}) == "success"
     assert mod.classify("striking", {"success": False, "failure": False, "log": log_in}) == "other"
+
+
+def test_plot_baselines_figure_and_table(tmp_path, script, capsys):
+    mod = script("plot_baselines")
+    entry = {
+        "success_rate": 0.6,
+        "success_rate_sd": 0.05,
+        "success_rate_ci95": [0.55, 0.65],
+        "success_rate_per_seed": [0.55, 0.65],
+        "exploration_success_rate": 0.5,
+        "exploration_time_s_mean": 0.4,
+        "episodes": 500,
+        "seeds": [0, 1],
+        "env_steps": 1000,
+        "wall_s": 10.0,
+    }
+    results = {
+        "schema": "drake_pns.baselines/1",
+        "task": "striking",
+        "episodes": 500,
+        "seed": 1,
+        "budget_env_steps": 1000,
+        "methods": {"ours": entry, "dr": {**entry, "success_rate": 0.2, "success_rate_ci95": [0.17, 0.24], "success_rate_per_seed": [0.2], "seeds": [0], "exploration_success_rate": None}},
+    }
+    path = tmp_path / "results.json"
+    path.write_text(json.dumps(results))
+    assert mod.main([str(path), "--out", str(tmp_path / "b.png"), "--table"]) == 0
+    assert is_png(tmp_path / "b.png")
+    table = capsys.readouterr().out
+    # ours beside the paper's 90.1 / 92.3; dr beside 25.4; the paper's rma, which we did not run
+    assert "| ours | 60.0 | 55.0-65.0 | 2 | 50.0 | 90.1 | 92.3 |" in table
+    assert "| dr | 20.0 |" in table and "| 25.4 |" in table
+    assert "| rma | not run | - | - | - | 31.0 | - |" in table
+    path.write_text(json.dumps({**results, "schema": "x"}))
+    assert mod.main([str(path)]) == 2

@@ -160,8 +160,18 @@ class ObservationHistory:
 
 
 # -- privileged task policy --------------------------------------------------------------------
+PROPERTY_INPUTS = ("privileged", "none")
+"""What a TaskPolicyNet reads of the properties: "privileged", the paper's task policy's phi*;
+"none", nothing (the domain-randomisation baselines, drake_pns.baselines)."""
+
+
 class TaskPolicyNet(nn.Module):
-    """pi_task(a | s_t..s_{t-4}, phi*, g): Gaussian actor and value critic. Shapes in the module doc."""
+    """pi_task(a | s_t..s_{t-4}, phi*, g): Gaussian actor and value critic. Shapes in the module doc.
+
+    It is always given the history (N, history, D) and the properties (N, P), so training,
+    evaluation and the deployed diagram call every variant alike; `stack` (<= history) is how
+    many of the newest states it reads, `property_input` whether it reads phi* (PROPERTY_INPUTS).
+    The paper's task policy: stack = history = 5, property_input "privileged"."""
 
     def __init__(
         self,
@@ -176,8 +186,15 @@ class TaskPolicyNet(nn.Module):
         goal_mean=None,
         goal_std=None,
         init_std=1.0,
+        stack=None,
+        property_input="privileged",
     ):
         super().__init__()
+        stack = history if stack is None else int(stack)
+        if not 1 <= stack <= history:
+            raise ValueError(f"stack must be in [1, history={history}], got {stack}")
+        if property_input not in PROPERTY_INPUTS:
+            raise ValueError(f"property_input must be one of {PROPERTY_INPUTS}, got {property_input!r}")
         self.hparams = dict(
             obs_dim=obs_dim,
             num_props=num_props,
@@ -185,20 +202,29 @@ class TaskPolicyNet(nn.Module):
             goal_dim=goal_dim,
             history=history,
             init_std=init_std,
+            stack=stack,
+            property_input=property_input,
         )
         self.obs_norm = Normalizer(obs_dim, obs_mean, obs_std)
         self.goal_norm = Normalizer(goal_dim, goal_mean, goal_std)
-        in_dim = history * obs_dim + num_props + goal_dim
+        in_dim = stack * obs_dim + (num_props if property_input == "privileged" else 0) + goal_dim
         self.actor = mlp(in_dim, TASK_HIDDEN, action_dim, out_gain=0.01)
         self.critic = mlp(in_dim, TASK_HIDDEN, 1, out_gain=1.0)
         self.log_std = nn.Parameter(torch.full((action_dim,), math.log(init_std)))
 
+    @property
+    def privileged(self):
+        """Whether it reads the properties (the paper's task policy does)."""
+        return self.hparams.get("property_input", "privileged") == "privileged"
+
     def features(self, obs_stack, props, goal):
-        """(N, H, D), (N, P), (N, G) -> normalised flat input (N, H*D + P + G)."""
+        """(N, H, D), (N, P), (N, G) -> normalised flat input (N, S*D [+ P] + G), S = stack."""
         h, d = self.hparams["history"], self.hparams["obs_dim"]
         if obs_stack.shape[-2:] != (h, d):
             raise ValueError(f"obs_stack must be (N, {h}, {d}), got {tuple(obs_stack.shape)}")
-        parts = [self.obs_norm(obs_stack).flatten(1), props]
+        parts = [self.obs_norm(obs_stack[:, : self.hparams.get("stack", h)]).flatten(1)]
+        if self.privileged:
+            parts.append(props)
         if self.hparams["goal_dim"]:
             parts.append(self.goal_norm(goal))
         return torch.cat(parts, dim=-1)

@@ -275,8 +275,6 @@ def _stage_task_policy(cfg, run_dir, *, resume, log, workers, progress):
         tp = replace(tp, vec=replace(tp.vec, num_workers=workers))
     out = run_dir / "task_policy"
     summary = train_task_policy(tp, out, resume=resume, log=log, progress=progress)
-    if not (out / "best.pt").is_file():  # evaluation disabled or never reached: keep the last
-        shutil.copyfile(out / "last.pt", out / "best.pt")
     return {
         "env_steps": int(summary["env_steps"]),
         "ppo_env_steps": int(summary["ppo_env_steps"]),

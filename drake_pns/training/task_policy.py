@@ -5,7 +5,8 @@ Inputs per the paper: the last 5 observations, the ground-truth properties (norm
 environments, then a PPO update. The run folder holds the resolved config, `last.pt`
 (written atomically every `checkpoint_every` updates and at the end), `best.pt` (highest
 held-out success of the deterministic policy, evaluated every `eval_every` updates), `log.jsonl`
-and `eval.jsonl`; `resume=True` continues from `last.pt`.
+and `eval.jsonl`; `resume=True` continues from `last.pt`. Without a held-out evaluation
+(`eval_every` 0, or too few updates) `best.pt` is the last one.
 
 Expert warm start (ours, Striking; TaskPolicyConfig.warm_start_steps > 0): before the first
 PPO update the actor is fitted by behaviour cloning to a privileged strike expert
@@ -19,6 +20,7 @@ policy reads the last 5 of CartPoleEnv's 4-dim observations and the 4 normalised
 """
 
 import math
+import shutil
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -29,7 +31,7 @@ from drake_pns.bundle import make_task_policy
 from drake_pns.config import ConfigError, EnvConfig, PhysicsConfig, VecEnvConfig, dump_config
 from drake_pns.learning.checkpoints import load_checkpoint, save_checkpoint
 from drake_pns.learning.imitation import clone_task_actor
-from drake_pns.learning.networks import ObservationHistory, TaskPolicyNet
+from drake_pns.learning.networks import HISTORY_LENGTH, PROPERTY_INPUTS, ObservationHistory, TaskPolicyNet
 from drake_pns.learning.ppo import PPOConfig, ppo_update
 from drake_pns.learning.rollout import RolloutBuffer, normalized_properties, sample_action
 from drake_pns.properties import property_set
@@ -103,6 +105,19 @@ class TaskPolicyConfig:
     """The first updates train only the critic (the actor and its std get no gradient): after
     a warm start the critic starts untrained, and its noise would otherwise move the cloned
     actor."""
+    property_input: str = "privileged"
+    """"privileged": the paper's task policy reads phi*; "none": it reads no property (the
+    domain-randomisation baselines `dr` / `dr_stack`, drake_pns.baselines)."""
+    stack: int = 5
+    """How many of the newest states the policy reads (the paper's 5; `dr` reads 1)."""
+
+    def __post_init__(self):
+        if self.property_input not in PROPERTY_INPUTS:
+            raise ConfigError(
+                f"TaskPolicyConfig.property_input: {self.property_input!r}; one of {', '.join(PROPERTY_INPUTS)}"
+            )
+        if not 1 <= self.stack <= HISTORY_LENGTH:
+            raise ConfigError(f"TaskPolicyConfig.stack must be in [1, {HISTORY_LENGTH}], got {self.stack}")
 
 
 @dataclass
@@ -216,7 +231,9 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
     run_dir = prepare_run_dir(run_dir, "last.pt", resume)
     dump_config(config, run_dir / "config.yaml")
     torch.manual_seed(config.vec.seed)
-    policy = make_task_policy(config.vec.env.task, config.init_std)
+    policy = make_task_policy(
+        config.vec.env.task, config.init_std, stack=config.stack, property_input=config.property_input
+    )
     run = _Run(config, run_dir, policy, torch.optim.Adam(policy.parameters(), lr=config.ppo.learning_rate))
     if resume and (run_dir / "last.pt").is_file():
         run.resume(log)
@@ -229,6 +246,8 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
         StageLog(run_dir, config.tensorboard, resume_update=run.state.update) as logger,
     ):
         _train_ppo(env, run, logger, progress, log, vec_cfg.num_workers)
+    if not (run_dir / "best.pt").is_file():  # evaluation disabled or never reached: keep the last
+        shutil.copyfile(run_dir / "last.pt", run_dir / "best.pt")
     state = run.state
     return {
         "env_steps": state.env_steps + state.warm_start_env_steps,

@@ -61,3 +61,5 @@ warm_start_action_noise: 0.1
 warm_start_epochs: 30
 warm_start_init_std: 0.1
 critic_warmup_updates: 0
+property_input: privileged
+stack: 5

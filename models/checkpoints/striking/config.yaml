@@ -65,6 +65,8 @@ task_policy:
   warm_start_epochs: 30
   warm_start_init_std: 0.1
   critic_warmup_updates: 20
+  property_input: privileged
+  stack: 5
 sensitivity:
   levels:
   - 0.0

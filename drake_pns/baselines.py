@@ -1,0 +1,381 @@
+"""The paper's comparisons on our physics (`pns baselines`): each method trained on the training
+simulator with our pipeline's environment-step budget, every one evaluated on the same one-shot
+episodes (`run_episodes`: episode i of seed S draws its object from default_rng([S, i])).
+
+Methods (METHODS; the names are the keys of results.json, a public interface):
+
+- ``ours``: the full pipeline. Seed s is the pipeline run `<out>/ours/seed<s>`, except that the
+  reference run (`run_dir`) stands for its own seed; a missing seed is trained
+  (`run_pipeline`, resumable).
+- ``no_exploration``: our bundle with the switch forced at step 0: the privileged task policy on
+  the estimator's prior (nothing has been poked yet). No training.
+- ``dr`` / ``dr_stack``: PPO on the current state (1 state) / 5 stacked states, no property
+  input (TaskPolicyConfig.property_input "none"), trained exactly as our task-policy stage is
+  (same environments, shaping, expert warm start and PPO settings: the same tuning effort),
+  with the whole budget; evaluated from step 0 (no exploration).
+- ``task_agnostic_min`` / ``task_agnostic_max``: the paper's threshold ablation. Our task policy
+  and sensitivity data, every property's error threshold set to the smallest / largest
+  task-informed one (over the properties the analysis found relevant) and every property made
+  relevant, then the exploration and uncertainty-threshold stages rerun with them, so both the
+  exploration reward and the switch use them. Their exploration success is measured against
+  those uniform thresholds, as in the paper.
+
+Not built yet (NOT_BUILT, a ConfigError when asked for): dr_lstm, dr_stack_est, student,
+up_osi, rma, ours_transformer.
+
+Budget: `budget_env_steps` (0 = the reference run's training_report.json total_env_steps). A
+method that trains spends it on its own stages; the threshold ablation reuses our task policy
+and sensitivity stages (their steps are counted in its env_steps) and trains the rest.
+
+Each results.json entry: success_rate (mean over seeds), success_rate_sd (over seeds; 0 for one
+seed), success_rate_ci95 (Wilson interval of all its episodes pooled), exploration_success_rate
+and exploration_time_s_mean where the method explores (else null), episodes (per seed), seeds,
+env_steps (per seed, mean), wall_s (training plus evaluation, all seeds).
+"""
+
+import json
+import math
+import shutil
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from drake_pns.config import ConfigError, load_config
+from drake_pns.io import write_json_atomic
+
+METHODS = ("ours", "no_exploration", "dr", "dr_stack", "task_agnostic_min", "task_agnostic_max")
+"""The methods built, in results-table order."""
+NOT_BUILT = ("dr_lstm", "dr_stack_est", "student", "up_osi", "rma", "ours_transformer")
+"""The paper's other comparisons, not built yet."""
+DR_VARIANTS = {"dr": 1, "dr_stack": 5}
+"""Domain-randomisation baselines -> states they read."""
+RESULTS_SCHEMA = "drake_pns.baselines/1"
+PAPER_STRIKING = {
+    "ours": {"success_rate": 0.901, "exploration_success_rate": 0.923},
+    "dr": {"success_rate": 0.254},
+    "dr_stack": {"success_rate": 0.354},
+    "dr_lstm": {"success_rate": 0.233},
+    "dr_stack_est": {"success_rate": 0.348},
+    "student": {"success_rate": 0.230},
+    "up_osi": {"success_rate": 0.337},
+    "rma": {"success_rate": 0.310},
+    "task_agnostic_min": {"success_rate": 0.029, "exploration_success_rate": 0.080},
+    "task_agnostic_max": {"success_rate": 0.473, "exploration_success_rate": 0.917},
+}
+"""The paper's Striking numbers (its main comparison, mean of 3 seeds, and its ablation
+table); it reports Edge Pushing only as a figure, so there is none for it here."""
+
+
+@dataclass(frozen=True)
+class BaselinesConfig:
+    """One `pns baselines` call."""
+
+    task: str = "striking"
+    run_dir: str = ""
+    """Our reference pipeline run (its config.yaml, training_report.json, stage outputs and
+    deploy/ bundle); required."""
+    methods: tuple = METHODS
+    seeds: tuple = (0,)
+    """Training seeds (PipelineConfig.seed) per method; methods without training evaluate once."""
+    episodes: int = 500
+    seed: int = 424242
+    """Evaluation seed: the same one-shot episodes for every method."""
+    budget_env_steps: int = 0
+    """Training budget per method and seed [env steps]; 0 = the reference run's total."""
+    out_dir: str = ""
+    """Where the methods' runs go (default <run_dir>/baselines)."""
+    workers: int = 0
+
+    def __post_init__(self):
+        if not self.run_dir:
+            raise ConfigError("BaselinesConfig.run_dir: the reference pipeline run is required (--run-dir)")
+        unknown = [m for m in self.methods if m not in METHODS]
+        not_built = [m for m in unknown if m in NOT_BUILT]
+        if not_built:
+            raise ConfigError(
+                f"method(s) {', '.join(not_built)} not built yet; built: {', '.join(METHODS)}"
+            )
+        if unknown:
+            raise ConfigError(f"unknown method(s) {', '.join(unknown)}; methods: {', '.join(METHODS)}")
+        if not self.methods:
+            raise ConfigError("BaselinesConfig.methods is empty")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise ConfigError(f"BaselinesConfig.seeds must be distinct and non-empty, got {self.seeds}")
+        if self.episodes < 1:
+            raise ConfigError(f"BaselinesConfig.episodes must be >= 1, got {self.episodes}")
+        if self.budget_env_steps < 0:
+            raise ConfigError(f"BaselinesConfig.budget_env_steps must be >= 0, got {self.budget_env_steps}")
+
+    @property
+    def out(self):
+        return Path(self.out_dir) if self.out_dir else Path(self.run_dir) / "baselines"
+
+
+# -- the reference run ---------------------------------------------------------------------------
+def reference_run(run_dir, task):
+    """(PipelineConfig, training report dict) of a finished pipeline run; a clear error if it
+    is not one."""
+    from drake_pns.training.pipeline import PipelineConfig
+
+    run_dir = Path(run_dir)
+    need = [run_dir / "config.yaml", run_dir / "training_report.json", run_dir / "deploy"]
+    missing = [str(p) for p in need if not p.exists()]
+    if missing:
+        raise ConfigError(f"{run_dir} is not a finished pipeline run (missing {', '.join(missing)})")
+    config = load_config(PipelineConfig, run_dir / "config.yaml")
+    if config.task != task:
+        raise ConfigError(f"{run_dir} is a {config.task} run, not {task}")
+    return config, json.loads((run_dir / "training_report.json").read_text())
+
+
+def budget_of(config: BaselinesConfig, report):
+    return config.budget_env_steps or int(report["total_env_steps"])
+
+
+# -- evaluation ------------------------------------------------------------------------------------
+def evaluate_bundle(bundle, config: BaselinesConfig, *, explore=True):
+    """The method's summary on the shared episodes: the rule-switched one-shot episodes, or with
+    explore=False the switch at step 0 (the task policy from the start)."""
+    from drake_pns.evaluation import run_episodes, summarize_bundle
+
+    t0 = time.perf_counter()
+    records = run_episodes(
+        bundle,
+        episodes=config.episodes,
+        seed=config.seed,
+        switch_steps=None if explore else [0] * config.episodes,
+        workers=config.workers,
+    )
+    return summarize_bundle(records, bundle, "training", time.perf_counter() - t0)
+
+
+def combine(method, summaries, env_steps, wall_s, seeds, *, explores):
+    """One results.json entry from per-seed summaries (module doc)."""
+    from drake_pns.sensitivity import wilson_interval
+
+    rates = np.array([s["success_rate"] for s in summaries])
+    episodes = int(summaries[0]["episodes"])
+    lo, hi = wilson_interval(int(round(rates.sum() * episodes)), episodes * len(rates))
+
+    def mean_of(key):
+        return float(np.mean([s[key] for s in summaries])) if explores else None
+
+    return {
+        "success_rate": float(rates.mean()),
+        "success_rate_sd": float(rates.std(ddof=1)) if len(rates) > 1 else 0.0,
+        "success_rate_ci95": [float(lo), float(hi)],
+        "success_rate_per_seed": [float(r) for r in rates],
+        "exploration_success_rate": mean_of("exploration_success_rate"),
+        "exploration_time_s_mean": mean_of("exploration_time_s_mean"),
+        "episodes": episodes,
+        "seeds": [int(s) for s in seeds],
+        "env_steps": int(np.mean(env_steps)) if env_steps else 0,
+        "wall_s": round(float(wall_s), 1),
+    }
+
+
+# -- methods ---------------------------------------------------------------------------------------
+def _ours(config, ref_config, ref_report, log):
+    from drake_pns.bundle import load_bundle
+    from drake_pns.training.pipeline import run_pipeline
+
+    summaries, steps, wall = [], [], 0.0
+    for s in config.seeds:
+        if s == ref_config.seed:
+            run, report_steps = Path(config.run_dir), int(ref_report["total_env_steps"])
+        else:
+            run = config.out / "ours" / f"seed{s}"
+            t0 = time.perf_counter()
+            log(f"ours: training seed {s} into {run}")
+            stages = run_pipeline(replace(ref_config, seed=s), run, resume=True, log=log, workers=config.workers)
+            wall += time.perf_counter() - t0
+            report_steps = int(sum(st.get("env_steps", 0) for st in stages.values()))
+        bundle = load_bundle(run / "deploy", config.task)
+        summary = evaluate_bundle(bundle, config)
+        wall += summary["wall_s"]
+        summaries.append(summary)
+        steps.append(report_steps)
+    return combine("ours", summaries, steps, wall, config.seeds, explores=True)
+
+
+def _no_exploration(config, ref_config, ref_report, log):
+    from drake_pns.bundle import load_bundle
+
+    bundle = load_bundle(Path(config.run_dir) / "deploy", config.task)
+    summary = evaluate_bundle(bundle, config, explore=False)
+    # nothing is trained: the task policy and the estimator are ours
+    return combine(
+        "no_exploration",
+        [summary],
+        [int(ref_report["total_env_steps"])],
+        summary["wall_s"],
+        [ref_config.seed],
+        explores=False,
+    )
+
+
+def dr_config(ref_config, method, seed, budget, warm_start_cost):
+    """The task-policy stage config of a domain-randomisation baseline: ours with no property
+    input, DR_VARIANTS[method] states, the seed `seed`, PPO's budget the whole budget less the
+    warm start's cost (`warm_start_cost` [env steps]: the expert's calibration and
+    demonstrations, as the reference run measured them)."""
+    tp = replace(ref_config, seed=seed).resolved().task_policy
+    ppo_steps = budget - (warm_start_cost if tp.warm_start_steps else 0)
+    if ppo_steps <= 0:
+        raise ConfigError(f"{method}: budget {budget} env steps leaves nothing after the warm start's {warm_start_cost}")
+    return replace(tp, property_input="none", stack=DR_VARIANTS[method], total_env_steps=ppo_steps)
+
+
+def _dr(method):
+    def run(config, ref_config, ref_report, log):
+        from drake_pns.bundle import load_bundle, load_task_policy
+        from drake_pns.training.task_policy import train_task_policy
+
+        budget = budget_of(config, ref_report)
+        reference = load_bundle(Path(config.run_dir) / "deploy", config.task)
+        summaries, steps, wall = [], [], 0.0
+        for s in config.seeds:
+            run_dir = config.out / method / f"seed{s}"
+            t0 = time.perf_counter()
+            log(f"{method}: training seed {s} into {run_dir} ({budget} env steps)")
+            warm_cost = int(ref_report["stages"]["task_policy"].get("warm_start_env_steps", 0))
+            summary = train_task_policy(
+                dr_config(ref_config, method, s, budget, warm_cost),
+                run_dir,
+                resume=(run_dir / "last.pt").exists(),
+                log=log,
+            )
+            wall += time.perf_counter() - t0
+            policy = load_task_policy(run_dir / "best.pt", config.task)
+            # the task policy acts from step 0; the bundle's other parts are never used
+            result = evaluate_bundle(replace(reference, task_policy=policy), config, explore=False)
+            wall += result["wall_s"]
+            summaries.append(result)
+            steps.append(int(summary["env_steps"]))
+        return combine(method, summaries, steps, wall, config.seeds, explores=False)
+
+    return run
+
+
+def uniform_sensitivity(result, which):
+    """The threshold ablation's sensitivity: every property's threshold the smallest ("min") or
+    largest ("max") threshold of the properties `result` found relevant, and every property
+    relevant (not saturated)."""
+    relevant = [ps.threshold for ps in result.properties if not ps.saturated]
+    if not relevant:
+        raise ConfigError("the reference sensitivity analysis found no property relevant: no task-informed threshold")
+    value = float(min(relevant) if which == "min" else max(relevant))
+    props = tuple(replace(ps, threshold=value, saturated=False) for ps in result.properties)
+    return replace(result, properties=props, meta={**result.meta, "ablation": f"task_agnostic_{which}"})
+
+
+def _task_agnostic(which):
+    method = f"task_agnostic_{which}"
+
+    def run(config, ref_config, ref_report, log):
+        from drake_pns.bundle import load_bundle
+        from drake_pns.properties import property_set
+        from drake_pns.sensitivity import load_sensitivity, save_sensitivity
+        from drake_pns.training.pipeline import run_pipeline
+
+        ref = Path(config.run_dir)
+        names = property_set(config.task).names
+        sens = uniform_sensitivity(load_sensitivity(ref / "sensitivity" / "sensitivity.json", names=names), which)
+        shared_steps = sum(int(ref_report["stages"][k]["env_steps"]) for k in ("task_policy", "sensitivity"))
+        summaries, steps, wall = [], [], 0.0
+        for s in config.seeds:
+            run_dir = config.out / method / f"seed{s}"
+            _share_first_stages(ref, run_dir, ref_report)
+            save_sensitivity(run_dir / "sensitivity" / "sensitivity.json", sens)
+            t0 = time.perf_counter()
+            log(f"{method}: exploration and switch thresholds, seed {s}, into {run_dir}")
+            report = json.loads((run_dir / "training_report.json").read_text())["stages"]
+            todo = [k for k in ("exploration", "uncertainty_thresholds") if report.get(k, {}).get("status") != "done"]
+            if todo:
+                report = run_pipeline(
+                    replace(ref_config, seed=s), run_dir, stages=todo, resume=True, log=log, workers=config.workers
+                )
+            wall += time.perf_counter() - t0
+            result = evaluate_bundle(load_bundle(run_dir / "deploy", config.task), config)
+            wall += result["wall_s"]
+            summaries.append(result)
+            trained = sum(int(report[k]["env_steps"]) for k in ("exploration", "uncertainty_thresholds"))
+            steps.append(shared_steps + trained)
+        return combine(method, summaries, steps, wall, config.seeds, explores=True)
+
+    return run
+
+
+def _share_first_stages(ref, run_dir, ref_report):
+    """run_dir starts as a copy of the reference run's task-policy and sensitivity stages (their
+    report entries, best.pt, the sensitivity figure); later stages are its own."""
+    (run_dir / "task_policy").mkdir(parents=True, exist_ok=True)
+    (run_dir / "sensitivity").mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(ref / "task_policy" / "best.pt", run_dir / "task_policy" / "best.pt")
+    shutil.copyfile(ref / "sensitivity" / "sensitivity.png", run_dir / "sensitivity" / "sensitivity.png")
+    report_path = run_dir / "training_report.json"
+    if not report_path.exists():
+        stages = {k: ref_report["stages"][k] for k in ("task_policy", "sensitivity")}
+        write_json_atomic(report_path, {"stages": stages, "shared_from": str(ref)})
+
+
+RUNNERS = {
+    "ours": _ours,
+    "no_exploration": _no_exploration,
+    "dr": _dr("dr"),
+    "dr_stack": _dr("dr_stack"),
+    "task_agnostic_min": _task_agnostic("min"),
+    "task_agnostic_max": _task_agnostic("max"),
+}
+
+
+def run_baselines(config: BaselinesConfig, results_path, *, log=print):
+    """Every method of `config` in turn; results_path (JSON) is rewritten after each one, and a
+    method already in it for the same episodes, seed and seeds is kept (an interrupted call
+    resumes). Returns the results dict."""
+    ref_config, ref_report = reference_run(config.run_dir, config.task)
+    results_path = Path(results_path)
+    header = {
+        "schema": RESULTS_SCHEMA,
+        "task": config.task,
+        "reference_run": str(config.run_dir),
+        "episodes": config.episodes,
+        "seed": config.seed,
+        "budget_env_steps": budget_of(config, ref_report),
+    }
+    results = {**header, "methods": {}}
+    if results_path.exists():
+        old = json.loads(results_path.read_text())
+        if all(old.get(k) == v for k, v in header.items()):
+            results["methods"] = old.get("methods", {})
+    for method in config.methods:
+        done = results["methods"].get(method)
+        if done and (method == "no_exploration" or done["seeds"] == list(config.seeds)):
+            log(f"{method}: in {results_path} already, kept")
+            continue
+        t0 = time.perf_counter()
+        results["methods"][method] = RUNNERS[method](config, ref_config, ref_report, log)
+        entry = results["methods"][method]
+        log(
+            f"{method}: success {entry['success_rate']:.3f} (CI {entry['success_rate_ci95'][0]:.3f}-"
+            f"{entry['success_rate_ci95'][1]:.3f}) in {time.perf_counter() - t0:.0f} s"
+        )
+        results["date"] = time.strftime("%Y-%m-%d")
+        write_json_atomic(results_path, results)
+    return results
+
+
+def check_results(results):
+    """Raises ValueError for a results dict that is not one (schema, entries' keys)."""
+    if results.get("schema") != RESULTS_SCHEMA:
+        raise ValueError(f"not a baselines results file (schema {results.get('schema')!r})")
+    need = {"success_rate", "success_rate_sd", "success_rate_ci95", "episodes", "seeds", "env_steps", "wall_s"}
+    for name, entry in results.get("methods", {}).items():
+        missing = need - set(entry)
+        if missing:
+            raise ValueError(f"method {name}: missing {', '.join(sorted(missing))}")
+        if not (0.0 <= entry["success_rate"] <= 1.0) or math.isnan(entry["success_rate"]):
+            raise ValueError(f"method {name}: success_rate {entry['success_rate']}")
+    return results

@@ -1,0 +1,160 @@
+"""`pns baselines` (drake_pns.baselines): its config errors, the threshold ablation's uniform
+thresholds, the property-blind task policy of the DR baselines, and one tiny end-to-end call
+(a tiny pipeline run as the reference, three methods, results.json and its resume)."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+from test_pipeline import gate_dynamic_friction, half_succeed, tiny_config  # noqa: F401 (a fixture)
+
+from drake_pns.baselines import (
+    METHODS,
+    BaselinesConfig,
+    check_results,
+    combine,
+    run_baselines,
+    uniform_sensitivity,
+)
+from drake_pns.bundle import load_task_policy, make_task_policy
+from drake_pns.config import ConfigError
+from drake_pns.properties import property_set
+from drake_pns.sensitivity import (
+    PropertySensitivity,
+    SensitivityData,
+    SensitivityResult,
+    UnimodalFit,
+    load_sensitivity,
+    save_sensitivity,
+)
+
+
+def test_config_names_what_is_wrong():
+    with pytest.raises(ConfigError, match="run_dir"):
+        BaselinesConfig()
+    with pytest.raises(ConfigError, match="rma not built yet"):
+        BaselinesConfig(run_dir="x", methods=("dr", "rma"))
+    with pytest.raises(ConfigError, match="unknown method"):
+        BaselinesConfig(run_dir="x", methods=("drr",))
+    with pytest.raises(ConfigError, match="distinct"):
+        BaselinesConfig(run_dir="x", seeds=(1, 1))
+    with pytest.raises(ConfigError, match="episodes"):
+        BaselinesConfig(run_dir="x", episodes=0)
+    assert BaselinesConfig(run_dir="r").methods == METHODS
+
+
+def _sensitivity(thresholds, saturated):
+    fit = UnimodalFit("gaussian", (1.0, 0.0, 0.5), 0.0)
+    props = tuple(
+        PropertySensitivity(SensitivityData(n, [0.0, 1.0], [5, 2], [5, 5]), fit, t, s)
+        for n, t, s in zip(property_set("striking").names, thresholds, saturated)
+    )
+    return SensitivityResult(props, meta={"task": "striking"})
+
+
+def test_uniform_thresholds_are_the_smallest_or_largest_task_informed_one():
+    sens = _sensitivity([2.0, 0.26, 2.0, 2.0, 2.0, 0.56], [True, False, True, True, True, False])
+    low, high = uniform_sensitivity(sens, "min"), uniform_sensitivity(sens, "max")
+    assert np.allclose(low.thresholds, 0.26) and np.allclose(high.thresholds, 0.56)
+    assert not any(ps.saturated for ps in low.properties + high.properties)
+    assert high.meta["ablation"] == "task_agnostic_max" and high.meta["task"] == "striking"
+    with pytest.raises(ConfigError, match="no property relevant"):
+        uniform_sensitivity(_sensitivity([2.0] * 6, [True] * 6), "min")
+
+
+def test_dr_policy_reads_no_property_and_only_the_newest_states(tmp_path):
+    torch.manual_seed(0)
+    obs, goal = torch.randn(4, 5, 5), torch.randn(4, 2)
+    props, other = torch.rand(4, 6) * 2 - 1, torch.rand(4, 6) * 2 - 1
+    older = obs.clone()
+    older[:, 1:] = torch.randn(4, 4, 5)  # every state but the newest changed
+    dr = make_task_policy("striking", stack=1, property_input="none")
+    assert torch.equal(dr(obs, props, goal)[0], dr(older, other, goal)[0])
+    stacked = make_task_policy("striking", stack=5, property_input="none")
+    assert torch.equal(stacked(obs, props, goal)[0], stacked(obs, other, goal)[0])
+    assert not torch.allclose(stacked(obs, props, goal)[2], stacked(older, props, goal)[2])
+    ours = make_task_policy("striking")
+    assert not torch.allclose(ours(obs, props, goal)[2], ours(obs, other, goal)[2])
+    assert dr.actor[0].in_features == 5 + 2 and ours.actor[0].in_features == 25 + 6 + 2
+    with pytest.raises(ValueError, match="property_input"):
+        make_task_policy("striking", property_input="true")
+    # the variant survives a checkpoint (its hparams)
+    from drake_pns.learning.checkpoints import save_checkpoint
+
+    save_checkpoint(
+        tmp_path / "p.pt",
+        kind="task_policy",
+        task="striking",
+        property_names=list(property_set("striking").names),
+        config={"policy": dr.hparams},
+        state_dict={"policy": dr.state_dict()},
+    )
+    back = load_task_policy(tmp_path / "p.pt", "striking")
+    assert not back.privileged and back.hparams["stack"] == 1
+    assert torch.equal(back(obs, props, goal)[0], dr(obs, props, goal)[0])
+
+
+def test_combine_over_seeds():
+    s = [
+        {"success_rate": 0.5, "episodes": 10, "exploration_success_rate": 0.4, "exploration_time_s_mean": 0.6},
+        {"success_rate": 0.7, "episodes": 10, "exploration_success_rate": 0.6, "exploration_time_s_mean": 0.8},
+    ]
+    e = combine("ours", s, [100, 200], 12.0, (0, 1), explores=True)
+    assert e["success_rate"] == pytest.approx(0.6) and e["success_rate_sd"] == pytest.approx(np.std([0.5, 0.7], ddof=1))
+    lo, hi = e["success_rate_ci95"]
+    assert lo < 0.6 < hi and e["env_steps"] == 150 and e["seeds"] == [0, 1] and e["episodes"] == 10
+    assert e["exploration_success_rate"] == pytest.approx(0.5)
+    assert combine("dr", s[:1], [1], 1.0, (0,), explores=False)["exploration_success_rate"] is None
+
+
+def test_tiny_baselines_end_to_end_and_resume(tmp_path, half_succeed, monkeypatch):
+    """A tiny pipeline run stands for ours; no_exploration, dr and task_agnostic_min run on it
+    (2 episodes each), results.json holds every entry, and a second call keeps them."""
+    from drake_pns.training.pipeline import run_pipeline
+
+    ref = tmp_path / "ref"
+    run_pipeline(tiny_config(), ref, workers=1, log=lambda m: None)
+    gate_dynamic_friction(ref / "deploy")
+    # the tiny sensitivity stage saturates everything: give two properties task-informed thresholds
+    path = ref / "sensitivity" / "sensitivity.json"
+    names = property_set("striking").names
+    sens = load_sensitivity(path, names=names)
+    marked = tuple(
+        replace(ps, threshold=t, saturated=False) if t else ps
+        for ps, t in zip(sens.properties, [None, 0.3, None, None, None, 0.6])
+    )
+    save_sensitivity(path, replace(sens, properties=marked))
+
+    config = BaselinesConfig(
+        run_dir=str(ref),
+        methods=("no_exploration", "dr", "task_agnostic_min"),
+        episodes=2,
+        seed=5,
+        budget_env_steps=64,
+        workers=1,
+    )
+    out = tmp_path / "results.json"
+    results = check_results(run_baselines(config, out, log=lambda m: None))
+    on_disk = check_results(json.loads(out.read_text()))
+    assert on_disk["methods"].keys() == {"no_exploration", "dr", "task_agnostic_min"}
+    assert results["budget_env_steps"] == 64 and results["episodes"] == 2 and results["seed"] == 5
+    m = on_disk["methods"]
+    assert m["dr"]["env_steps"] == 64 and m["dr"]["exploration_success_rate"] is None
+    assert not load_task_policy(ref / "baselines" / "dr" / "seed0" / "best.pt", "striking").privileged
+    # the ablation's own sensitivity file: every property at the smallest informed threshold
+    ablated = load_sensitivity(ref / "baselines" / "task_agnostic_min" / "seed0" / "sensitivity" / "sensitivity.json")
+    assert np.allclose(ablated.thresholds, 0.3)
+    shared = sum(json.loads((ref / "training_report.json").read_text())["stages"][k]["env_steps"] for k in ("task_policy", "sensitivity"))
+    assert m["task_agnostic_min"]["env_steps"] > shared
+    assert m["task_agnostic_min"]["exploration_time_s_mean"] is not None
+    for entry in m.values():
+        assert entry["episodes"] == 2 and 0.0 <= entry["success_rate"] <= 1.0
+
+    # a second call for the same episodes keeps every entry and trains nothing
+    import drake_pns.baselines as bl
+
+    monkeypatch.setattr(bl, "RUNNERS", {k: None for k in bl.RUNNERS})
+    again = run_baselines(config, out, log=lambda m: None)
+    assert again["methods"] == on_disk["methods"]
