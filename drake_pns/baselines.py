@@ -20,8 +20,16 @@ Methods (METHODS; the names are the keys of results.json, a public interface):
   exploration reward and the switch use them. Their exploration success is measured against
   those uniform thresholds, as in the paper.
 
-Not built yet (NOT_BUILT, a ConfigError when asked for): dr_lstm, dr_stack_est, student,
-up_osi, rma, ours_transformer.
+- ``up_osi``: our privileged task policy fed, from step 0, with the every-step estimate of an
+  online system-identification network (an estimator ensemble as ours, trained by the same
+  NLL on rollouts of the privileged policy acting on the true properties, its actions
+  perturbed by OSI_ACTION_NOISE), no exploration phase.
+- ``student``: DAgger (Ross et al. 2011, as in Chen et al. 2020): a history policy (5 stacked
+  states, no property input) regressed on the privileged policy's actions in the states it
+  visits itself, the teacher acting with probability 0.5^iteration.
+
+Not built yet (NOT_BUILT, a ConfigError when asked for): dr_lstm, dr_stack_est, rma,
+ours_transformer.
 
 Budget: `budget_env_steps` (0 = the reference run's training_report.json total_env_steps). A
 method that trains spends it on its own stages; the threshold ablation reuses our task policy
@@ -45,13 +53,34 @@ import numpy as np
 from drake_pns.config import ConfigError, load_config
 from drake_pns.io import write_json_atomic
 
-METHODS = ("ours", "no_exploration", "dr", "dr_stack", "task_agnostic_min", "task_agnostic_max")
+METHODS = (
+    "ours",
+    "no_exploration",
+    "dr",
+    "dr_stack",
+    "student",
+    "up_osi",
+    "task_agnostic_min",
+    "task_agnostic_max",
+)
 """The methods built, in results-table order."""
-NOT_BUILT = ("dr_lstm", "dr_stack_est", "student", "up_osi", "rma", "ours_transformer")
+NOT_BUILT = ("dr_lstm", "dr_stack_est", "rma", "ours_transformer")
 """The paper's other comparisons, not built yet."""
 DR_VARIANTS = {"dr": 1, "dr_stack": 5}
 """Domain-randomisation baselines -> states they read."""
 RESULTS_SCHEMA = "drake_pns.baselines/1"
+ROLLOUT_STEPS = 96
+"""Steps per environment of one teacher rollout (4 s: every task episode of the privileged
+policy ends well within it); each rollout starts from fresh episodes."""
+OSI_ACTION_NOISE = 0.1
+"""Std of the noise on the privileged policy's actions while collecting the OSI's data
+(normalised units, as the expert's demonstrations): states slightly off its path too."""
+OSI_EPOCHS = 10
+"""NLL passes of the OSI over its data."""
+DAGGER_ITERATIONS = 4
+"""DAgger rounds; the budget is split evenly between them."""
+DAGGER_EPOCHS = 10
+"""Regression passes over the aggregated data after each round."""
 PAPER_STRIKING = {
     "ours": {"success_rate": 0.901, "exploration_success_rate": 0.923},
     "dr": {"success_rate": 0.254},
@@ -135,9 +164,10 @@ def budget_of(config: BaselinesConfig, report):
 
 
 # -- evaluation ------------------------------------------------------------------------------------
-def evaluate_bundle(bundle, config: BaselinesConfig, *, explore=True):
-    """The method's summary on the shared episodes: the rule-switched one-shot episodes, or with
-    explore=False the switch at step 0 (the task policy from the start)."""
+def evaluate_bundle(bundle, config: BaselinesConfig, *, explore=True, online=False):
+    """The method's summary on the shared episodes: the rule-switched one-shot episodes; with
+    explore=False the switch at step 0 (the task policy from the start); with online=True the
+    task policy from the start on the bundle estimator's every-step estimate."""
     from drake_pns.evaluation import run_episodes, summarize_bundle
 
     t0 = time.perf_counter()
@@ -145,8 +175,9 @@ def evaluate_bundle(bundle, config: BaselinesConfig, *, explore=True):
         bundle,
         episodes=config.episodes,
         seed=config.seed,
-        switch_steps=None if explore else [0] * config.episodes,
+        switch_steps=None if explore or online else [0] * config.episodes,
         workers=config.workers,
+        online=online,
     )
     return summarize_bundle(records, bundle, "training", time.perf_counter() - t0)
 
@@ -321,11 +352,163 @@ def _share_first_stages(ref, run_dir, ref_report):
         write_json_atomic(report_path, {"stages": stages, "shared_from": str(ref)})
 
 
+# -- rollouts of the privileged policy (up_osi, student) ---------------------------------------
+def _left_after(config, ref_report, shared, method):
+    """The budget left [env steps] once our task policy's steps (which the method reuses) are
+    counted; none left is a ConfigError."""
+    left = budget_of(config, ref_report) - shared
+    if left <= 0:
+        raise ConfigError(
+            f"{method}: the budget {budget_of(config, ref_report)} env steps is spent by the privileged task policy's {shared}"
+        )
+    return left
+
+
+def teacher_vec_config(ref_config, seed, num_workers):
+    """The reference task-policy stage's training environments (its starts, shaping and
+    physics), seeded with `seed`."""
+    tp = replace(ref_config, seed=seed).resolved().task_policy
+    return replace(tp.vec, num_workers=num_workers or tp.vec.num_workers)
+
+
+def teacher_rollout(env, teacher, pset, *, student=None, beta=1.0, noise=0.0, generator=None):
+    """One rollout of ROLLOUT_STEPS steps from fresh episodes in every environment of `env` (a
+    VecEnv in task mode). The teacher (privileged TaskPolicyNet, deterministic) labels every
+    step with its action on the true properties; the executed action is the teacher's with
+    probability `beta` per step and environment, else the student's (deterministic), plus
+    N(0, noise^2). Returns (T, N, ...) tensors: obs, dones, targets (normalised true
+    properties), stack (T, N, H, D), goal, teacher_action."""
+    import torch
+
+    from drake_pns.learning.networks import ObservationHistory
+    from drake_pns.learning.rollout import normalized_properties
+
+    obs, extras = env.reset()
+    hist = ObservationHistory(env.num_envs, env.num_obs)
+    stack = hist.reset(obs)
+    out = {k: [] for k in ("obs", "dones", "targets", "stack", "goal", "teacher_action")}
+    with torch.no_grad():
+        for _ in range(ROLLOUT_STEPS):
+            props, goal = normalized_properties(pset, extras["properties"]), extras["goal"].float()
+            label, _ = teacher.act(stack, props, goal, deterministic=True)
+            action = label
+            if student is not None and beta < 1.0:
+                own, _ = student.act(stack, props, goal, deterministic=True)
+                use_teacher = torch.rand(env.num_envs, 1, generator=generator) < beta
+                action = torch.where(use_teacher, label, own)
+            if noise:
+                action = action + noise * torch.randn(action.shape, generator=generator)
+            for k, v in (("obs", obs), ("targets", props), ("stack", stack), ("goal", goal), ("teacher_action", label)):
+                out[k].append(v)
+            obs, _, dones, extras = env.step(action)
+            out["dones"].append(dones)
+            stack = hist.push(obs, dones)
+    return {k: torch.stack(v) for k, v in out.items()}
+
+
+def _up_osi(config, ref_config, ref_report, log):
+    import torch
+
+    from drake_pns.bundle import load_bundle, make_estimator, weights_id
+    from drake_pns.envs.vec_env import VecEnv
+    from drake_pns.learning.estimator_training import fit_estimator
+    from drake_pns.properties import property_set
+
+    pset = property_set(config.task)
+    reference = load_bundle(Path(config.run_dir) / "deploy", config.task)
+    shared = int(ref_report["stages"]["task_policy"]["env_steps"])
+    data_steps = _left_after(config, ref_report, shared, "up_osi")
+    ex = ref_config.exploration
+    summaries, steps, wall = [], [], 0.0
+    for s in config.seeds:
+        t0 = time.perf_counter()
+        torch.manual_seed(s)
+        generator = torch.Generator().manual_seed(s)
+        vec = teacher_vec_config(ref_config, s, config.workers)
+        rollouts, collected = [], 0
+        with VecEnv(vec) as env:
+            while collected < data_steps:
+                rollouts.append(teacher_rollout(env, reference.task_policy, pset, noise=OSI_ACTION_NOISE, generator=generator))
+                collected += ROLLOUT_STEPS * env.num_envs
+        log(f"up_osi: seed {s}, {collected} env steps of the privileged policy; fitting the OSI")
+        osi = make_estimator(config.task, ex.estimator_kind, ex.ensemble_size, seed=s)
+        optimizer = torch.optim.Adam(osi.parameters(), lr=ex.estimator_learning_rate)
+        rollouts = [{"obs": r["obs"], "dones": r["dones"], "targets": r["targets"]} for r in rollouts]
+        fit_estimator(osi, optimizer, rollouts, OSI_EPOCHS, ex.estimator_minibatch_envs)
+        osi.eval()
+        wall += time.perf_counter() - t0
+        bundle = replace(reference, estimator=osi, estimator_id=weights_id(osi))
+        summary = evaluate_bundle(bundle, config, online=True)
+        wall += summary["wall_s"]
+        summaries.append(summary)
+        steps.append(shared + collected)
+    return combine("up_osi", summaries, steps, wall, config.seeds, explores=False)
+
+
+def _student(config, ref_config, ref_report, log):
+    import torch
+
+    from drake_pns.bundle import load_bundle, make_task_policy
+    from drake_pns.envs.vec_env import VecEnv
+    from drake_pns.learning.checkpoints import save_checkpoint
+    from drake_pns.properties import property_set
+
+    pset = property_set(config.task)
+    reference = load_bundle(Path(config.run_dir) / "deploy", config.task)
+    shared = int(ref_report["stages"]["task_policy"]["env_steps"])
+    per_round = -(-_left_after(config, ref_report, shared, "student") // DAGGER_ITERATIONS)
+    batch = ref_config.task_policy.ppo.minibatch_size
+    summaries, steps, wall = [], [], 0.0
+    for s in config.seeds:
+        t0 = time.perf_counter()
+        torch.manual_seed(s)
+        generator = torch.Generator().manual_seed(s)
+        student = make_task_policy(config.task, property_input="none")
+        optimizer = torch.optim.Adam(student.parameters(), lr=ref_config.task_policy.ppo.learning_rate)
+        data, collected = {"stack": [], "goal": [], "teacher_action": []}, 0
+        with VecEnv(teacher_vec_config(ref_config, s, config.workers)) as env:
+            for i in range(DAGGER_ITERATIONS):
+                done = 0
+                while done < per_round:
+                    r = teacher_rollout(env, reference.task_policy, pset, student=student, beta=0.5**i, generator=generator)
+                    for k in data:
+                        data[k].append(r[k].flatten(0, 1))
+                    done += ROLLOUT_STEPS * env.num_envs
+                collected += done
+                x = {k: torch.cat(v) for k, v in data.items()}
+                for _ in range(DAGGER_EPOCHS):
+                    for idx in torch.randperm(len(x["goal"]), generator=generator).split(batch):
+                        mean = student.actor(student.features(x["stack"][idx], None, x["goal"][idx]))
+                        loss = (mean - x["teacher_action"][idx]).pow(2).mean()
+                        optimizer.zero_grad()
+                        loss.backward()
+                        optimizer.step()
+                log(f"student: seed {s}, DAgger round {i + 1}/{DAGGER_ITERATIONS}, {len(x['goal'])} labelled states, MSE {loss.item():.4f}")
+        student.eval()
+        run_dir = config.out / "student" / f"seed{s}"
+        save_checkpoint(
+            run_dir / "best.pt",
+            kind="task_policy",
+            task=config.task,
+            property_names=list(pset.names),
+            config={"policy": student.hparams, "dagger": {"iterations": DAGGER_ITERATIONS, "env_steps": collected}},
+            state_dict={"policy": student.state_dict()},
+        )
+        wall += time.perf_counter() - t0
+        summary = evaluate_bundle(replace(reference, task_policy=student), config, explore=False)
+        wall += summary["wall_s"]
+        summaries.append(summary)
+        steps.append(shared + collected)
+    return combine("student", summaries, steps, wall, config.seeds, explores=False)
+
+
 RUNNERS = {
     "ours": _ours,
     "no_exploration": _no_exploration,
     "dr": _dr("dr"),
     "dr_stack": _dr("dr_stack"),
+    "student": _student,
+    "up_osi": _up_osi,
     "task_agnostic_min": _task_agnostic("min"),
     "task_agnostic_max": _task_agnostic("max"),
 }

@@ -73,6 +73,18 @@ class _Privileged:
         self.estimate = np.asarray(truth_normalised, dtype=float)
 
 
+class _Online:
+    """A switcher already in task mode at t = 0 whose estimate the estimator rewrites every step
+    (the UP-OSI baseline: the task policy on the online estimate, no exploration phase)."""
+
+    mode = switching.TASK
+    reason = None
+    switch_time = 0.0
+
+    def __init__(self, dim):
+        self.estimate = np.zeros(dim)
+
+
 def one_shot_episode(
     env,
     bundle,
@@ -83,6 +95,7 @@ def one_shot_episode(
     record_trace=False,
     task_horizon_steps=None,
     privileged=False,
+    online=False,
 ):
     """Run one episode on `env` (a ManipulationEnv in task mode whose own horizon is at least the
     time cap plus the task horizon, see ``episode_env_config``). switch_step: force the switch
@@ -90,6 +103,8 @@ def one_shot_episode(
     and time cap. task_horizon_steps: steps of the task phase (default: the task's 300).
     privileged: no exploration; the task policy acts from step 0 on the true properties (the
     record's estimate is the truth, its switch reason None, its exploration time 0).
+    online: no exploration; the task policy acts from step 0 on the bundle's estimator's
+    estimate of every step (the record's estimate is the last one).
     Returns an EpisodeRecord."""
     pset = property_set(bundle.task)
     dt = env.control_dt
@@ -102,8 +117,12 @@ def one_shot_episode(
     stack = hist.reset(_t(obs))
     hidden = bundle.exploration_policy.initial_hidden(1)
     est_state = bundle.estimator.initial_state(1)
+    if privileged and online:
+        raise ValueError("one_shot_episode: privileged and online exclude each other")
     if privileged:
         switcher = _Privileged(pset.normalize(truth))
+    elif online:
+        switcher = _Online(pset.dim)
     elif switch_step is None:
         switcher = switching.Switcher(
             bundle.uncertainty_thresholds, bundle.time_cap_s, bundle.min_exploration_time_s
@@ -116,6 +135,10 @@ def one_shot_episode(
     k = task_steps = 0
     with torch.inference_mode():
         while True:
+            if online:
+                est, est_state = bundle.estimator.step(_t(obs), est_state)
+                est_n, std_n = est.mean[0].numpy().astype(float), est.var[0].sqrt().numpy().astype(float)
+                switcher.estimate = est_n
             if switcher.mode == switching.EXPLORE:
                 est, est_state = bundle.estimator.step(_t(obs), est_state)
                 est_n, std_n = est.mean[0].numpy().astype(float), est.var[0].sqrt().numpy().astype(float)
@@ -178,13 +201,13 @@ def episode_env_config(task, time_cap_s, task_horizon_steps, physics=None):
     return (physics or PhysicsConfig()).apply(env)
 
 
-def _init_worker(bundle, env_config, task_horizon_steps, fidelity="training", privileged=False):
+def _init_worker(bundle, env_config, task_horizon_steps, fidelity="training", privileged=False, online=False):
     from drake_pns.envs.drake_env import ManipulationEnv
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     torch.set_num_threads(1)
     env = ManipulationEnv(env_config, fidelity=fidelity)
-    _WORKER.update(bundle=bundle, env=env, horizon=task_horizon_steps, privileged=privileged)
+    _WORKER.update(bundle=bundle, env=env, horizon=task_horizon_steps, privileged=privileged, online=online)
 
 
 def _run_one(job):
@@ -198,6 +221,7 @@ def _run_one(job):
         record_trace=record_trace,
         task_horizon_steps=_WORKER["horizon"],
         privileged=_WORKER["privileged"],
+        online=_WORKER.get("online", False),
     )
 
 
@@ -214,6 +238,7 @@ def run_episodes(
     fidelity="training",
     privileged=False,
     backend=None,
+    online=False,
 ):
     """`episodes` one-shot episodes (episode i draws everything from default_rng([seed, i]), so
     results do not depend on the worker count, and the same seed gives the same objects in
@@ -221,8 +246,9 @@ def run_episodes(
     the task's 300; fidelity: "training" (the bundle's training physics) or "hifi" (the
     hydroelastic free-object scene at 2 ms with the same pusher and command path: the physics
     gap without the arm); privileged: the task policy alone on the true properties
-    (one_shot_episode); backend: where the episodes run (drake_pns.parallel). Returns a list of
-    EpisodeRecord in episode order."""
+    (one_shot_episode); online: the task policy from step 0 on the estimator's every-step
+    estimate (one_shot_episode); backend: where the episodes run (drake_pns.parallel). Returns
+    a list of EpisodeRecord in episode order."""
     horizon = task_horizon_steps or get_task(bundle.task).layout.horizon_steps
     env_config = episode_env_config(bundle.task, bundle.time_cap_s, horizon, bundle.physics)
     jobs = [
@@ -233,7 +259,7 @@ def run_episodes(
         _run_one,
         jobs,
         initializer=_init_worker,
-        initargs=(bundle, env_config, horizon, fidelity, privileged),
+        initargs=(bundle, env_config, horizon, fidelity, privileged, online),
         backend=backend,
         workers=workers,
         progress=progress,

@@ -129,20 +129,24 @@ def test_tiny_baselines_end_to_end_and_resume(tmp_path, half_succeed, monkeypatc
 
     config = BaselinesConfig(
         run_dir=str(ref),
-        methods=("no_exploration", "dr", "task_agnostic_min"),
+        methods=("no_exploration", "dr", "student", "up_osi", "task_agnostic_min"),
         episodes=2,
         seed=5,
-        budget_env_steps=64,
+        budget_env_steps=200,
         workers=1,
     )
     out = tmp_path / "results.json"
     results = check_results(run_baselines(config, out, log=lambda m: None))
     on_disk = check_results(json.loads(out.read_text()))
-    assert on_disk["methods"].keys() == {"no_exploration", "dr", "task_agnostic_min"}
-    assert results["budget_env_steps"] == 64 and results["episodes"] == 2 and results["seed"] == 5
+    assert on_disk["methods"].keys() == {"no_exploration", "dr", "student", "up_osi", "task_agnostic_min"}
+    assert results["budget_env_steps"] == 200 and results["episodes"] == 2 and results["seed"] == 5
     m = on_disk["methods"]
-    assert m["dr"]["env_steps"] == 64 and m["dr"]["exploration_success_rate"] is None
+    # whole PPO updates (8 steps x 8 environments) until the budget is reached
+    assert m["dr"]["env_steps"] == 256 and m["dr"]["exploration_success_rate"] is None
     assert not load_task_policy(ref / "baselines" / "dr" / "seed0" / "best.pt", "striking").privileged
+    assert not load_task_policy(ref / "baselines" / "student" / "seed0" / "best.pt", "striking").privileged
+    # our 128 task-policy steps, then whole teacher rollouts (96 steps x 8 environments) past the budget
+    assert m["up_osi"]["env_steps"] == 128 + 96 * 8 and m["student"]["env_steps"] == 128 + 4 * 96 * 8
     # the ablation's own sensitivity file: every property at the smallest informed threshold
     ablated = load_sensitivity(ref / "baselines" / "task_agnostic_min" / "seed0" / "sensitivity" / "sensitivity.json")
     assert np.allclose(ablated.thresholds, 0.3)

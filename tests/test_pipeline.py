@@ -270,3 +270,28 @@ def test_one_shot_forced_switch_and_trace():
     assert recs[0].switch_time_s == pytest.approx(3 / 24) and len(recs[0].trace["t"]) == 4
     assert recs[1].switch_time_s == pytest.approx(12 / 24)  # capped at the time cap
     assert recs[0].steps == 3 + 6 and not recs[0].switched
+
+
+def test_one_shot_online_estimate_from_step_zero():
+    """online: no exploration phase; the task policy acts from step 0 and the estimate is the
+    estimator's after the last step (the UP-OSI baseline's evaluation)."""
+    import torch
+
+    from drake_pns.bundle import untrained_bundle
+    from drake_pns.envs.drake_env import ManipulationEnv
+    from drake_pns.evaluation import episode_env_config, one_shot_episode
+
+    bundle = untrained_bundle("striking")
+    env = ManipulationEnv(episode_env_config("striking", bundle.time_cap_s, 6))
+    rec = one_shot_episode(env, bundle, np.random.default_rng(0), online=True, task_horizon_steps=6)
+    assert rec.steps == 6 and rec.switch_time_s == 0.0 and rec.switch_reason is None and not rec.switched
+    # replay the episode's observations through the estimator: its last estimate is the record's
+    env2 = ManipulationEnv(episode_env_config("striking", bundle.time_cap_s, 6))
+    obs = env2.reset(np.random.default_rng(0))
+    state = bundle.estimator.initial_state(1)
+    with torch.inference_mode():
+        est, state = bundle.estimator.step(torch.as_tensor(obs, dtype=torch.float32)[None], state)
+    first = est.mean[0].numpy()
+    assert np.any(np.asarray(rec.estimate_normalised) != 0.0) and not np.allclose(rec.estimate_normalised, first)
+    with pytest.raises(ValueError, match="exclude"):
+        one_shot_episode(env, bundle, np.random.default_rng(0), online=True, privileged=True)
