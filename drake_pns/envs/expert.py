@@ -43,8 +43,10 @@ MIN_CARRY = 0.01
 """The strike carries the puck at least this far past first contact [m]."""
 ALIGN_TOLERANCE = 0.006
 """The strike starts when the pusher is this close to the line-up point [m] (observed)..."""
-SETTLE_STEPS = 2
-"""...for this many consecutive steps (the lagging tip has come to rest there)."""
+SETTLE_STEPS = 1
+"""...for this many consecutive steps. 2 let the lagging tip come to rest first (the expert's
+own success is the same within noise) but its policy clone could not tell the waiting from
+the striking and hovered there: held-out 0.515 against 0.73 (docs/EXPERIMENTS.md, session 6)."""
 APPROACH_SPEED = 0.6
 """Largest line-up speed [m/s]."""
 APPROACH_GAIN = 12.0
