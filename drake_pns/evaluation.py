@@ -73,6 +73,12 @@ class _Privileged:
         self.estimate = np.asarray(truth_normalised, dtype=float)
 
 
+def _estimate(bundle, obs, state):
+    """The ensemble's step on one observation -> (mean (P,), std (P,), new state), normalised."""
+    est, state = bundle.estimator.step(_t(obs), state)
+    return est.mean[0].numpy().astype(float), est.var[0].sqrt().numpy().astype(float), state
+
+
 class _Online:
     """A switcher already in task mode at t = 0 whose estimate the estimator rewrites every step
     (the UP-OSI baseline: the task policy on the online estimate, no exploration phase)."""
@@ -136,12 +142,10 @@ def one_shot_episode(
     with torch.inference_mode():
         while True:
             if online:
-                est, est_state = bundle.estimator.step(_t(obs), est_state)
-                est_n, std_n = est.mean[0].numpy().astype(float), est.var[0].sqrt().numpy().astype(float)
+                est_n, std_n, est_state = _estimate(bundle, obs, est_state)
                 switcher.estimate = est_n
             if switcher.mode == switching.EXPLORE:
-                est, est_state = bundle.estimator.step(_t(obs), est_state)
-                est_n, std_n = est.mean[0].numpy().astype(float), est.var[0].sqrt().numpy().astype(float)
+                est_n, std_n, est_state = _estimate(bundle, obs, est_state)
                 if trace is not None:
                     trace["t"].append(k * dt)
                     trace["estimate"].append(est_n.tolist())
