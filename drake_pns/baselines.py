@@ -28,8 +28,11 @@ Methods (METHODS; the names are the keys of results.json, a public interface):
   states, no property input) regressed on the privileged policy's actions in the states it
   visits itself, the teacher acting with probability 0.5^iteration.
 
-Not built yet (NOT_BUILT, a ConfigError when asked for): dr_lstm, dr_stack_est, rma,
-ours_transformer.
+- ``ours_transformer``: ours with the Transformer estimator (the paper's alternative,
+  ExplorationConfig.estimator_kind "transformer"): our task policy and sensitivity data, the
+  exploration and uncertainty-threshold stages rerun with it.
+
+Not built yet (NOT_BUILT, a ConfigError when asked for): dr_lstm, dr_stack_est, rma.
 
 Budget: `budget_env_steps` (0 = the reference run's training_report.json total_env_steps). A
 method that trains spends it on its own stages; the threshold ablation reuses our task policy
@@ -62,9 +65,10 @@ METHODS = (
     "up_osi",
     "task_agnostic_min",
     "task_agnostic_max",
+    "ours_transformer",
 )
 """The methods built, in results-table order."""
-NOT_BUILT = ("dr_lstm", "dr_stack_est", "rma", "ours_transformer")
+NOT_BUILT = ("dr_lstm", "dr_stack_est", "rma")
 """The paper's other comparisons, not built yet."""
 DR_VARIANTS = {"dr": 1, "dr_stack": 5}
 """Domain-randomisation baselines -> states they read."""
@@ -302,8 +306,10 @@ def uniform_sensitivity(result, which):
     return replace(result, properties=props, meta={**result.meta, "ablation": f"task_agnostic_{which}"})
 
 
-def _task_agnostic(which):
-    method = f"task_agnostic_{which}"
+def _rerun_exploration(method, *, sensitivity=lambda sens: sens, exploration=lambda ex: ex):
+    """A method that keeps our task policy and sensitivity data and reruns the exploration and
+    uncertainty-threshold stages, with the sensitivity result passed through `sensitivity` and
+    the exploration stage's config through `exploration`."""
 
     def run(config, ref_config, ref_report, log):
         from drake_pns.bundle import load_bundle
@@ -313,7 +319,8 @@ def _task_agnostic(which):
 
         ref = Path(config.run_dir)
         names = property_set(config.task).names
-        sens = uniform_sensitivity(load_sensitivity(ref / "sensitivity" / "sensitivity.json", names=names), which)
+        sens = sensitivity(load_sensitivity(ref / "sensitivity" / "sensitivity.json", names=names))
+        variant = replace(ref_config, exploration=exploration(ref_config.exploration))
         shared_steps = sum(int(ref_report["stages"][k]["env_steps"]) for k in ("task_policy", "sensitivity"))
         summaries, steps, wall = [], [], 0.0
         for s in config.seeds:
@@ -326,7 +333,7 @@ def _task_agnostic(which):
             todo = [k for k in ("exploration", "uncertainty_thresholds") if report.get(k, {}).get("status") != "done"]
             if todo:
                 report = run_pipeline(
-                    replace(ref_config, seed=s), run_dir, stages=todo, resume=True, log=log, workers=config.workers
+                    replace(variant, seed=s), run_dir, stages=todo, resume=True, log=log, workers=config.workers
                 )
             wall += time.perf_counter() - t0
             result = evaluate_bundle(load_bundle(run_dir / "deploy", config.task), config)
@@ -509,8 +516,11 @@ RUNNERS = {
     "dr_stack": _dr("dr_stack"),
     "student": _student,
     "up_osi": _up_osi,
-    "task_agnostic_min": _task_agnostic("min"),
-    "task_agnostic_max": _task_agnostic("max"),
+    "task_agnostic_min": _rerun_exploration("task_agnostic_min", sensitivity=lambda r: uniform_sensitivity(r, "min")),
+    "task_agnostic_max": _rerun_exploration("task_agnostic_max", sensitivity=lambda r: uniform_sensitivity(r, "max")),
+    "ours_transformer": _rerun_exploration(
+        "ours_transformer", exploration=lambda ex: replace(ex, estimator_kind="transformer")
+    ),
 }
 
 

@@ -36,6 +36,8 @@ def test_config_names_what_is_wrong():
         BaselinesConfig()
     with pytest.raises(ConfigError, match="rma not built yet"):
         BaselinesConfig(run_dir="x", methods=("dr", "rma"))
+    with pytest.raises(ConfigError, match="dr_lstm, dr_stack_est, rma not built yet"):
+        BaselinesConfig(run_dir="x", methods=("dr_lstm", "dr_stack_est", "rma"))
     with pytest.raises(ConfigError, match="unknown method"):
         BaselinesConfig(run_dir="x", methods=("drr",))
     with pytest.raises(ConfigError, match="distinct"):
@@ -129,7 +131,7 @@ def test_tiny_baselines_end_to_end_and_resume(tmp_path, half_succeed, monkeypatc
 
     config = BaselinesConfig(
         run_dir=str(ref),
-        methods=("no_exploration", "dr", "student", "up_osi", "task_agnostic_min"),
+        methods=("no_exploration", "dr", "student", "up_osi", "task_agnostic_min", "ours_transformer"),
         episodes=2,
         seed=5,
         budget_env_steps=200,
@@ -138,7 +140,14 @@ def test_tiny_baselines_end_to_end_and_resume(tmp_path, half_succeed, monkeypatc
     out = tmp_path / "results.json"
     results = check_results(run_baselines(config, out, log=lambda m: None))
     on_disk = check_results(json.loads(out.read_text()))
-    assert on_disk["methods"].keys() == {"no_exploration", "dr", "student", "up_osi", "task_agnostic_min"}
+    assert on_disk["methods"].keys() == {
+        "no_exploration",
+        "dr",
+        "student",
+        "up_osi",
+        "task_agnostic_min",
+        "ours_transformer",
+    }
     assert results["budget_env_steps"] == 200 and results["episodes"] == 2 and results["seed"] == 5
     m = on_disk["methods"]
     # whole PPO updates (8 steps x 8 environments) until the budget is reached
@@ -153,6 +162,11 @@ def test_tiny_baselines_end_to_end_and_resume(tmp_path, half_succeed, monkeypatc
     shared = sum(json.loads((ref / "training_report.json").read_text())["stages"][k]["env_steps"] for k in ("task_policy", "sensitivity"))
     assert m["task_agnostic_min"]["env_steps"] > shared
     assert m["task_agnostic_min"]["exploration_time_s_mean"] is not None
+    from drake_pns.bundle import load_bundle
+    from drake_pns.learning.estimator import TransformerEstimator
+
+    tf = load_bundle(ref / "baselines" / "ours_transformer" / "seed0" / "deploy", "striking")
+    assert all(isinstance(member, TransformerEstimator) for member in tf.estimator.members)
     for entry in m.values():
         assert entry["episodes"] == 2 and 0.0 <= entry["success_rate"] <= 1.0
 
