@@ -59,12 +59,17 @@ def test_preset_resolves_to_the_replace_chain_it_replaced(task):
     # tests/data/for_task_<task>.yaml: PipelineConfig.for_task dumped before the presets were
     # files. Changed on purpose since: the physics section (checked below), envs_per_plant
     # (4 then, 0 = by the scene now) and, for Striking since its free-puck run, the PPO budget
-    # (1.5 M then) and the switch floor (1.0 s then; the paper's rule now).
+    # (1.5 M then) and the switch floor (1.0 s then; the paper's rule now), and since session 6
+    # the task episodes started from probed scenes (none then).
     old = load_config(PipelineConfig, DATA / f"for_task_{task}.yaml")
     preset = PipelineConfig.for_task(task)
     tp, ex = preset.task_policy, preset.exploration
     if task == "striking":
-        tp = replace(tp, total_env_steps=1_500_000)
+        tp = replace(
+            tp,
+            total_env_steps=1_500_000,
+            vec=replace(tp.vec, env=replace(tp.vec.env, exploration_start_probability=0.0)),
+        )
         preset = replace(preset, thresholds=replace(preset.thresholds, min_exploration_time_s=1.0))
     preset = replace(
         preset,

@@ -81,15 +81,15 @@ def test_tutorial_04_quick_trains_two_ppo_updates_and_evaluates(tmp_path):
 def test_tutorial_05_quick_deployed_episode_on_seed_0():
     result = tutorial("05_deployed_poke_and_strike.py").main(quick=True)  # the shipped checkpoints
     dt = 1.0 / 24.0
-    # measured (free-puck checkpoints of 2026-12-15, no floor): every gated uncertainty is under
-    # its threshold at step 10 (0.42 s), the uncertainty rule switches; the strike through the
-    # deployed arm sends the puck past the target (0.35, 0) to rest at (0.438, -0.105) m, out of
-    # the pusher's reach, which ends the episode at step 39 (1.62 s): no success, no failure
+    # measured (free-puck checkpoints of 2026-12-15, session 6, no floor): every gated uncertainty
+    # is under its threshold at step 11 (0.46 s), the uncertainty rule switches; the strike
+    # through the deployed arm stops the puck at (0.390, -0.072) m, in the 20 cm target square
+    # around (0.35, 0), which ends the episode at step 36 (1.5 s): a success
     assert result["switched"] and result["switch_reason"] == "uncertainty"
-    assert result["switch_time_s"] == pytest.approx(10 * dt, abs=dt + 1e-9)
-    assert result["terminated_by"] == "outcome" and not result["success"] and not result["failure"]
-    assert result["sim_time_s"] == pytest.approx(39 * dt, abs=dt + 1e-9)
-    assert result["final_object_xy"] == pytest.approx([0.438, -0.105], abs=0.01)
+    assert result["switch_time_s"] == pytest.approx(11 * dt, abs=dt + 1e-9)
+    assert result["terminated_by"] == "outcome" and result["success"] and not result["failure"]
+    assert result["sim_time_s"] == pytest.approx(36 * dt, abs=dt + 1e-9)
+    assert result["final_object_xy"] == pytest.approx([0.390, -0.072], abs=0.01)
 
 
 def test_restitution_figure(tmp_path):

@@ -11,12 +11,19 @@ physics:
   # The training pusher answers as the deployed arm (models/calibration/arm_response.json, `pns calibrate arm`).
   arm_response: true
 task_policy:
+  vec:
+    env:
+      # Half the task episodes start where the canonical probe leaves the scene after U[0, 2.5 s], the puck
+      # possibly still moving (EnvConfig.exploration_start_probability): the task policy takes over wherever
+      # exploration leaves it, and the expert's slide model is calibrated on the same starts (issue 13).
+      exploration_start_probability: 0.5
   # Expert warm start [env steps]: the actor clones a privileged strike expert before PPO (faster, more precise).
   warm_start_steps: 256000
   # The first 20 PPO updates train only the critic: its untrained noise would move the cloned actor.
   critic_warmup_updates: 20
   # PPO fine-tuning budget after the warm start [env steps]: cut from 1.5 M, in which PPO never beat the warm start
-  # (planar scene, three configurations; free puck: 0.69 -> 0.63 at update 50); best.pt stays the warm start (issue 13).
+  # (planar scene, three configurations; free puck: 0.69 -> 0.63, then 0.76 -> 0.66 at update 50); best.pt stays
+  # the warm start (issue 13).
   total_env_steps: 368640
   # Held-out episodes per evaluation choosing best.pt: 200, so the warm start is compared more finely.
   eval_episodes: 200

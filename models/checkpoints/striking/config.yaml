@@ -24,7 +24,7 @@ task_policy:
       mode: task
       exploration_max_displacement: 0.06
       exploration_max_forward: 0.0
-      exploration_start_probability: 0.0
+      exploration_start_probability: 0.5
       exploration_start_max_s: 2.5
       object_joint: free
       arm_response: true
