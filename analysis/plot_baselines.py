@@ -59,7 +59,7 @@ def plot(results, out):
     data = rows(results)
     fig = Figure(figsize=(1.1 * len(data) + 2, 4))
     ax = fig.subplots()
-    for i, (m, ours, theirs) in enumerate(data):
+    for i, (_, ours, theirs) in enumerate(data):
         if ours:
             lo, hi = ours["success_rate_ci95"]
             r = ours["success_rate"]
@@ -73,7 +73,9 @@ def plot(results, out):
     ax.set_xticks(range(len(data)), [m for m, _, _ in data], rotation=30, ha="right")
     ax.set_ylim(0, 1)
     ax.set_ylabel("one-shot success rate")
-    ax.set_title(f"{results['task']}: budget {results['budget_env_steps']:,} env steps per method ({results.get('date', '')})")
+    ax.set_title(
+        f"{results['task']}: budget {results['budget_env_steps']:,} env steps per method ({results.get('date', '')})"
+    )
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(out, dpi=120)

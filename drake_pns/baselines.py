@@ -127,9 +127,7 @@ class BaselinesConfig:
         unknown = [m for m in self.methods if m not in METHODS]
         not_built = [m for m in unknown if m in NOT_BUILT]
         if not_built:
-            raise ConfigError(
-                f"method(s) {', '.join(not_built)} not built yet; built: {', '.join(METHODS)}"
-            )
+            raise ConfigError(f"method(s) {', '.join(not_built)} not built yet; built: {', '.join(METHODS)}")
         if unknown:
             raise ConfigError(f"unknown method(s) {', '.join(unknown)}; methods: {', '.join(METHODS)}")
         if not self.methods:
@@ -224,7 +222,9 @@ def _ours(config, ref_config, ref_report, log):
             run = config.out / "ours" / f"seed{s}"
             t0 = time.perf_counter()
             log(f"ours: training seed {s} into {run}")
-            stages = run_pipeline(replace(ref_config, seed=s), run, resume=True, log=log, workers=config.workers)
+            stages = run_pipeline(
+                replace(ref_config, seed=s), run, resume=True, log=log, workers=config.workers
+            )
             wall += time.perf_counter() - t0
             report_steps = int(sum(st.get("env_steps", 0) for st in stages.values()))
         bundle = load_bundle(run / "deploy", config.task)
@@ -259,7 +259,9 @@ def dr_config(ref_config, method, seed, budget, warm_start_cost):
     tp = replace(ref_config, seed=seed).resolved().task_policy
     ppo_steps = budget - (warm_start_cost if tp.warm_start_steps else 0)
     if ppo_steps <= 0:
-        raise ConfigError(f"{method}: budget {budget} env steps leaves nothing after the warm start's {warm_start_cost}")
+        raise ConfigError(
+            f"{method}: budget {budget} env steps leaves nothing after the warm start's {warm_start_cost}"
+        )
     return replace(tp, property_input="none", stack=DR_VARIANTS[method], total_env_steps=ppo_steps)
 
 
@@ -300,7 +302,9 @@ def uniform_sensitivity(result, which):
     relevant (not saturated)."""
     relevant = [ps.threshold for ps in result.properties if not ps.saturated]
     if not relevant:
-        raise ConfigError("the reference sensitivity analysis found no property relevant: no task-informed threshold")
+        raise ConfigError(
+            "the reference sensitivity analysis found no property relevant: no task-informed threshold"
+        )
     value = float(min(relevant) if which == "min" else max(relevant))
     props = tuple(replace(ps, threshold=value, saturated=False) for ps in result.properties)
     return replace(result, properties=props, meta={**result.meta, "ablation": f"task_agnostic_{which}"})
@@ -330,10 +334,19 @@ def _rerun_exploration(method, *, sensitivity=lambda sens: sens, exploration=lam
             t0 = time.perf_counter()
             log(f"{method}: exploration and switch thresholds, seed {s}, into {run_dir}")
             report = json.loads((run_dir / "training_report.json").read_text())["stages"]
-            todo = [k for k in ("exploration", "uncertainty_thresholds") if report.get(k, {}).get("status") != "done"]
+            todo = [
+                k
+                for k in ("exploration", "uncertainty_thresholds")
+                if report.get(k, {}).get("status") != "done"
+            ]
             if todo:
                 report = run_pipeline(
-                    replace(variant, seed=s), run_dir, stages=todo, resume=True, log=log, workers=config.workers
+                    replace(variant, seed=s),
+                    run_dir,
+                    stages=todo,
+                    resume=True,
+                    log=log,
+                    workers=config.workers,
                 )
             wall += time.perf_counter() - t0
             result = evaluate_bundle(load_bundle(run_dir / "deploy", config.task), config)
@@ -405,7 +418,13 @@ def teacher_rollout(env, teacher, pset, *, student=None, beta=1.0, noise=0.0, ge
                 action = torch.where(use_teacher, label, own)
             if noise:
                 action = action + noise * torch.randn(action.shape, generator=generator)
-            for k, v in (("obs", obs), ("targets", props), ("stack", stack), ("goal", goal), ("teacher_action", label)):
+            for k, v in (
+                ("obs", obs),
+                ("targets", props),
+                ("stack", stack),
+                ("goal", goal),
+                ("teacher_action", label),
+            ):
                 out[k].append(v)
             obs, _, dones, extras = env.step(action)
             out["dones"].append(dones)
@@ -435,7 +454,11 @@ def _up_osi(config, ref_config, ref_report, log):
         rollouts, collected = [], 0
         with VecEnv(vec) as env:
             while collected < data_steps:
-                rollouts.append(teacher_rollout(env, reference.task_policy, pset, noise=OSI_ACTION_NOISE, generator=generator))
+                rollouts.append(
+                    teacher_rollout(
+                        env, reference.task_policy, pset, noise=OSI_ACTION_NOISE, generator=generator
+                    )
+                )
                 collected += ROLLOUT_STEPS * env.num_envs
         log(f"up_osi: seed {s}, {collected} env steps of the privileged policy; fitting the OSI")
         osi = make_estimator(config.task, ex.estimator_kind, ex.ensemble_size, seed=s)
@@ -477,7 +500,9 @@ def _student(config, ref_config, ref_report, log):
             for i in range(DAGGER_ITERATIONS):
                 done = 0
                 while done < per_round:
-                    r = teacher_rollout(env, reference.task_policy, pset, student=student, beta=0.5**i, generator=generator)
+                    r = teacher_rollout(
+                        env, reference.task_policy, pset, student=student, beta=0.5**i, generator=generator
+                    )
                     for k in data:
                         data[k].append(r[k].flatten(0, 1))
                     done += ROLLOUT_STEPS * env.num_envs
@@ -490,7 +515,9 @@ def _student(config, ref_config, ref_report, log):
                         optimizer.zero_grad()
                         loss.backward()
                         optimizer.step()
-                log(f"student: seed {s}, DAgger round {i + 1}/{DAGGER_ITERATIONS}, {len(x['goal'])} labelled states, MSE {loss.item():.4f}")
+                log(
+                    f"student: seed {s}, DAgger round {i + 1}/{DAGGER_ITERATIONS}, {len(x['goal'])} labelled states, MSE {loss.item():.4f}"
+                )
         student.eval()
         run_dir = config.out / "student" / f"seed{s}"
         save_checkpoint(
@@ -498,7 +525,10 @@ def _student(config, ref_config, ref_report, log):
             kind="task_policy",
             task=config.task,
             property_names=list(pset.names),
-            config={"policy": student.hparams, "dagger": {"iterations": DAGGER_ITERATIONS, "env_steps": collected}},
+            config={
+                "policy": student.hparams,
+                "dagger": {"iterations": DAGGER_ITERATIONS, "env_steps": collected},
+            },
             state_dict={"policy": student.state_dict()},
         )
         wall += time.perf_counter() - t0
@@ -516,8 +546,12 @@ RUNNERS = {
     "dr_stack": _dr("dr_stack"),
     "student": _student,
     "up_osi": _up_osi,
-    "task_agnostic_min": _rerun_exploration("task_agnostic_min", sensitivity=lambda r: uniform_sensitivity(r, "min")),
-    "task_agnostic_max": _rerun_exploration("task_agnostic_max", sensitivity=lambda r: uniform_sensitivity(r, "max")),
+    "task_agnostic_min": _rerun_exploration(
+        "task_agnostic_min", sensitivity=lambda r: uniform_sensitivity(r, "min")
+    ),
+    "task_agnostic_max": _rerun_exploration(
+        "task_agnostic_max", sensitivity=lambda r: uniform_sensitivity(r, "max")
+    ),
     "ours_transformer": _rerun_exploration(
         "ours_transformer", exploration=lambda ex: replace(ex, estimator_kind="transformer")
     ),
@@ -564,7 +598,15 @@ def check_results(results):
     """Raises ValueError for a results dict that is not one (schema, entries' keys)."""
     if results.get("schema") != RESULTS_SCHEMA:
         raise ValueError(f"not a baselines results file (schema {results.get('schema')!r})")
-    need = {"success_rate", "success_rate_sd", "success_rate_ci95", "episodes", "seeds", "env_steps", "wall_s"}
+    need = {
+        "success_rate",
+        "success_rate_sd",
+        "success_rate_ci95",
+        "episodes",
+        "seeds",
+        "env_steps",
+        "wall_s",
+    }
     for name, entry in results.get("methods", {}).items():
         missing = need - set(entry)
         if missing:

@@ -758,10 +758,14 @@ def build_parser():
     c.add_argument("--seeds", default="0", help="comma-separated training seeds (default 0)")
     c.add_argument("--episodes", type=int, default=500)
     c.add_argument("--seed", type=int, default=424242, help="evaluation seed (the same episodes for all)")
-    c.add_argument("--budget", type=int, default=0, help="env steps per method and seed (0 = the reference run's)")
+    c.add_argument(
+        "--budget", type=int, default=0, help="env steps per method and seed (0 = the reference run's)"
+    )
     c.add_argument("--out", help="results file (default models/checkpoints/<task>/results.json)")
     c.add_argument("--workers", type=int, default=0, help="0 = one per core")
-    c.add_argument("--json", action="store_true", help="print the results as one JSON object as the last line")
+    c.add_argument(
+        "--json", action="store_true", help="print the results as one JSON object as the last line"
+    )
     c.set_defaults(func=cmd_baselines)
     return p
 

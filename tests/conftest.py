@@ -61,3 +61,22 @@ def deploy_folders(tmp_path_factory):
         (root / task).mkdir()
         out[task] = _write_untrained_folder(root / task, task, time_cap_s=0.5)
     return out
+
+
+@pytest.fixture
+def half_succeed(monkeypatch):
+    """Untrained policies never succeed in 24 steps; for the plumbing of the threshold stage,
+    mark every other one-shot episode successful (the real outcome is tested elsewhere)."""
+    import drake_pns.evaluation as ev
+
+    real = ev.one_shot_episode
+    count = {"n": 0}
+
+    def fake(*args, **kwargs):
+        rec = real(*args, **kwargs)
+        count["n"] += 1
+        rec.success = count["n"] % 2 == 0
+        return rec
+
+    monkeypatch.setattr(ev, "one_shot_episode", fake)
+    return count

@@ -281,7 +281,17 @@ def test_plot_baselines_figure_and_table(tmp_path, script, capsys):
         "episodes": 500,
         "seed": 1,
         "budget_env_steps": 1000,
-        "methods": {"ours": entry, "dr": {**entry, "success_rate": 0.2, "success_rate_ci95": [0.17, 0.24], "success_rate_per_seed": [0.2], "seeds": [0], "exploration_success_rate": None}},
+        "methods": {
+            "ours": entry,
+            "dr": {
+                **entry,
+                "success_rate": 0.2,
+                "success_rate_ci95": [0.17, 0.24],
+                "success_rate_per_seed": [0.2],
+                "seeds": [0],
+                "exploration_success_rate": None,
+            },
+        },
     }
     path = tmp_path / "results.json"
     path.write_text(json.dumps(results))

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-from test_pipeline import gate_dynamic_friction, half_succeed, tiny_config  # noqa: F401 (a fixture)
+from test_pipeline import gate_dynamic_friction, tiny_config
 
 from drake_pns.baselines import (
     METHODS,
@@ -100,11 +100,23 @@ def test_dr_policy_reads_no_property_and_only_the_newest_states(tmp_path):
 
 def test_combine_over_seeds():
     s = [
-        {"success_rate": 0.5, "episodes": 10, "exploration_success_rate": 0.4, "exploration_time_s_mean": 0.6},
-        {"success_rate": 0.7, "episodes": 10, "exploration_success_rate": 0.6, "exploration_time_s_mean": 0.8},
+        {
+            "success_rate": 0.5,
+            "episodes": 10,
+            "exploration_success_rate": 0.4,
+            "exploration_time_s_mean": 0.6,
+        },
+        {
+            "success_rate": 0.7,
+            "episodes": 10,
+            "exploration_success_rate": 0.6,
+            "exploration_time_s_mean": 0.8,
+        },
     ]
     e = combine("ours", s, [100, 200], 12.0, (0, 1), explores=True)
-    assert e["success_rate"] == pytest.approx(0.6) and e["success_rate_sd"] == pytest.approx(np.std([0.5, 0.7], ddof=1))
+    assert e["success_rate"] == pytest.approx(0.6) and e["success_rate_sd"] == pytest.approx(
+        np.std([0.5, 0.7], ddof=1)
+    )
     lo, hi = e["success_rate_ci95"]
     assert lo < 0.6 < hi and e["env_steps"] == 150 and e["seeds"] == [0, 1] and e["episodes"] == 10
     assert e["exploration_success_rate"] == pytest.approx(0.5)
@@ -157,9 +169,14 @@ def test_tiny_baselines_end_to_end_and_resume(tmp_path, half_succeed, monkeypatc
     # our 128 task-policy steps, then whole teacher rollouts (96 steps x 8 environments) past the budget
     assert m["up_osi"]["env_steps"] == 128 + 96 * 8 and m["student"]["env_steps"] == 128 + 4 * 96 * 8
     # the ablation's own sensitivity file: every property at the smallest informed threshold
-    ablated = load_sensitivity(ref / "baselines" / "task_agnostic_min" / "seed0" / "sensitivity" / "sensitivity.json")
+    ablated = load_sensitivity(
+        ref / "baselines" / "task_agnostic_min" / "seed0" / "sensitivity" / "sensitivity.json"
+    )
     assert np.allclose(ablated.thresholds, 0.3)
-    shared = sum(json.loads((ref / "training_report.json").read_text())["stages"][k]["env_steps"] for k in ("task_policy", "sensitivity"))
+    shared = sum(
+        json.loads((ref / "training_report.json").read_text())["stages"][k]["env_steps"]
+        for k in ("task_policy", "sensitivity")
+    )
     assert m["task_agnostic_min"]["env_steps"] > shared
     assert m["task_agnostic_min"]["exploration_time_s_mean"] is not None
     from drake_pns.bundle import load_bundle

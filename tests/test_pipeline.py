@@ -55,25 +55,6 @@ def gate_dynamic_friction(deploy, threshold=0.5):
     path.write_text(json.dumps(th))
 
 
-@pytest.fixture
-def half_succeed(monkeypatch):
-    """Untrained policies never succeed in 24 steps; for the plumbing of the threshold stage,
-    mark every other one-shot episode successful (the real outcome is tested elsewhere)."""
-    import drake_pns.evaluation as ev
-
-    real = ev.one_shot_episode
-    count = {"n": 0}
-
-    def fake(*args, **kwargs):
-        rec = real(*args, **kwargs)
-        count["n"] += 1
-        rec.success = count["n"] % 2 == 0
-        return rec
-
-    monkeypatch.setattr(ev, "one_shot_episode", fake)
-    return count
-
-
 def test_every_stage_resume_and_deploy_folder(tmp_path, half_succeed):
     from drake_pns.bundle import BundleError, load_bundle
     from drake_pns.evaluation import evaluate_one_shot
@@ -292,6 +273,8 @@ def test_one_shot_online_estimate_from_step_zero():
     with torch.inference_mode():
         est, state = bundle.estimator.step(torch.as_tensor(obs, dtype=torch.float32)[None], state)
     first = est.mean[0].numpy()
-    assert np.any(np.asarray(rec.estimate_normalised) != 0.0) and not np.allclose(rec.estimate_normalised, first)
+    assert np.any(np.asarray(rec.estimate_normalised) != 0.0) and not np.allclose(
+        rec.estimate_normalised, first
+    )
     with pytest.raises(ValueError, match="exclude"):
         one_shot_episode(env, bundle, np.random.default_rng(0), online=True, privileged=True)

@@ -77,6 +77,8 @@ def room_speed(travel, dt):
     distance fit in `travel` [m]: v dt + stopping_distance(v) = travel."""
     b = dt + STOP_LEAD_S
     return STOP_DECEL * (-b + math.sqrt(b * b + 2.0 * max(travel, 0.0) / STOP_DECEL))
+
+
 CONTACT = STRIKING.object.half_extent + layout.PUSHER_RADIUS
 """Pusher-to-puck centre distance at contact [m] (as envs.scripted's probe reach)."""
 FEATURE_NAMES = (
