@@ -39,7 +39,7 @@ LAYERS = (
     ("evaluation", ("evaluation",)),  # one-shot episodes in the training simulator
     ("deploy", ("deploy",)),  # the deployed Drake diagram and its evaluation
     ("training", ("training",)),  # the pipeline's stages
-    ("apps", ("demo", "bench")),  # what the commands run
+    ("apps", ("demo", "bench", "baselines")),  # what the commands run
     ("cli", ("cli",)),  # `pns`
 )
 """Bottom to top: (layer name, the modules or packages of drake_pns in it)."""
