@@ -15,6 +15,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
 
 from drake_pns.baselines import METHODS, NOT_BUILT, PAPER_STRIKING, check_results  # noqa: E402
 
@@ -67,16 +68,16 @@ def plot(results, out):
             ax.plot([i - 0.2] * len(ours["success_rate_per_seed"]), ours["success_rate_per_seed"], "k.", ms=4)
         if theirs:
             ax.bar(i + 0.2, theirs["success_rate"], 0.4, color="tab:gray")
-    ax.bar([], [], color="tab:blue", label=f"ours (Drake, {results['episodes']} episodes, 95 % CI)")
+    handles = [Patch(color="tab:blue", label=f"ours (Drake, {results['episodes']} episodes, 95 % CI)")]
     if results["task"] == "striking":
-        ax.bar([], [], color="tab:gray", label="paper (Isaac Gym, mean of 3 seeds)")
+        handles.append(Patch(color="tab:gray", label="paper (Isaac Gym, mean of 3 seeds)"))
     ax.set_xticks(range(len(data)), [m for m, _, _ in data], rotation=30, ha="right")
     ax.set_ylim(0, 1)
     ax.set_ylabel("one-shot success rate")
     ax.set_title(
         f"{results['task']}: budget {results['budget_env_steps']:,} env steps per method ({results.get('date', '')})"
     )
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(handles=handles, loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(out, dpi=120)
 
