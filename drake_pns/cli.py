@@ -245,12 +245,41 @@ def cmd_baselines(args):
     return 0
 
 
-def cmd_sim2sim(args):
+def _evaluate_world(sim, bundle, args, backend, desc, **extra):
+    """One world's one-shot episodes (args.episodes from args.seed on args.workers) with a
+    progress bar: the training simulator or hifi (evaluate_one_shot) or the iiwa
+    (evaluate_deployed); `extra` goes to the evaluation. -> (summary, records)."""
     from tqdm import tqdm
 
+    if sim == "iiwa":
+        from drake_pns.deploy.evaluate import evaluate_deployed as evaluate
+    else:
+        from drake_pns.evaluation import evaluate_one_shot as evaluate
+
+        extra = {"fidelity": sim, **extra}
+    bar = tqdm(total=args.episodes, desc=desc, unit="episode", file=sys.stderr)
+
+    def progress(done, total):
+        bar.n = done
+        bar.refresh()
+
+    try:
+        return evaluate(
+            bundle,
+            episodes=args.episodes,
+            seed=args.seed,
+            workers=args.workers,
+            progress=progress,
+            backend=backend,
+            **extra,
+        )
+    finally:
+        bar.close()
+
+
+def cmd_sim2sim(args):
+
     from drake_pns.demo import DemoError, load_demo_bundle
-    from drake_pns.deploy.evaluate import evaluate_deployed
-    from drake_pns.evaluation import evaluate_one_shot
     from drake_pns.parallel import use_backend
 
     if args.episodes < 1:
@@ -275,26 +304,10 @@ def cmd_sim2sim(args):
     summaries, records = {}, {}
     with use_backend(backend):  # one Ray connection for the three worlds
         for sim in worlds:
-            if sim == "iiwa":
-                evaluate, extra = evaluate_deployed, {"max_time_s": args.max_time}
-            else:
-                evaluate, extra = evaluate_one_shot, {"fidelity": sim}
-            bar = tqdm(total=args.episodes, desc=f"sim2sim ({sim})", unit="episode", file=sys.stderr)
-
-            def progress(done, total, bar=bar):
-                bar.n = done
-                bar.refresh()
-
-            summaries[sim], records[sim] = evaluate(
-                bundle,
-                episodes=args.episodes,
-                seed=args.seed,
-                workers=args.workers,
-                progress=progress,
-                backend=backend,
-                **extra,
+            extra = {"max_time_s": args.max_time} if sim == "iiwa" else {}
+            summaries[sim], records[sim] = _evaluate_world(
+                sim, bundle, args, backend, f"sim2sim ({sim})", **extra
             )
-            bar.close()
     result = sim2sim_result(args, bundle, summaries, records)
     if args.json:
         _print_json(result)
@@ -431,10 +444,8 @@ def cmd_train(args):
 def cmd_evaluate(args):
     from pathlib import Path
 
-    from tqdm import tqdm
-
     from drake_pns.bundle import load_bundle, shipped_checkpoints
-    from drake_pns.evaluation import evaluate_one_shot, records_to_jsonable
+    from drake_pns.evaluation import records_to_jsonable
     from drake_pns.io import write_json_atomic
     from drake_pns.switching import LABELS
 
@@ -444,39 +455,11 @@ def cmd_evaluate(args):
     if args.episodes < 1:
         print("pns: error: --episodes must be >= 1", file=sys.stderr)
         return 2
-    bar = tqdm(total=args.episodes, desc=f"evaluate ({args.sim})", unit="episode", file=sys.stderr)
-
-    def progress(done, total):
-        bar.n = done
-        bar.refresh()
-
     if args.privileged and args.sim == "iiwa":
-        bar.close()
         print("pns: error: --privileged runs in the training or hifi world, not on the iiwa", file=sys.stderr)
         return 2
-    if args.sim in ("training", "hifi"):
-        summary, records = evaluate_one_shot(
-            bundle,
-            episodes=args.episodes,
-            seed=args.seed,
-            workers=args.workers,
-            progress=progress,
-            fidelity=args.sim,
-            privileged=args.privileged,
-            backend=backend,
-        )
-    else:
-        from drake_pns.deploy.evaluate import evaluate_deployed
-
-        summary, records = evaluate_deployed(
-            bundle,
-            episodes=args.episodes,
-            seed=args.seed,
-            workers=args.workers,
-            progress=progress,
-            backend=backend,
-        )
-    bar.close()
+    extra = {} if args.sim == "iiwa" else {"privileged": args.privileged}
+    summary, records = _evaluate_world(args.sim, bundle, args, backend, f"evaluate ({args.sim})", **extra)
     summary = {**summary, "seed": args.seed, "checkpoints": str(folder)}
     if args.records:
         write_json_atomic(args.records, {"summary": summary, "episodes": records_to_jsonable(records)})
