@@ -61,34 +61,23 @@ def _t(x):
     return torch.as_tensor(np.asarray(x, dtype=np.float32))[None]
 
 
-class _Privileged:
-    """A switcher already in task mode at t = 0 with the true properties latched (privileged
-    evaluation: the task policy alone, no exploration, no estimate)."""
-
-    mode = switching.TASK
-    reason = None
-    switch_time = 0.0
-
-    def __init__(self, truth_normalised):
-        self.estimate = np.asarray(truth_normalised, dtype=float)
-
-
 def _estimate(bundle, obs, state):
     """The ensemble's step on one observation -> (mean (P,), std (P,), new state), normalised."""
     est, state = bundle.estimator.step(_t(obs), state)
     return est.mean[0].numpy().astype(float), est.var[0].sqrt().numpy().astype(float), state
 
 
-class _Online:
-    """A switcher already in task mode at t = 0 whose estimate the estimator rewrites every step
-    (the UP-OSI baseline: the task policy on the online estimate, no exploration phase)."""
+class _TaskFromStart:
+    """A switcher already in task mode at t = 0 with `estimate` latched: the true properties
+    (privileged evaluation: the task policy alone, no exploration, no estimate), or a first
+    estimate the estimator rewrites every step (online: the UP-OSI baseline)."""
 
     mode = switching.TASK
     reason = None
     switch_time = 0.0
 
-    def __init__(self, dim):
-        self.estimate = np.zeros(dim)
+    def __init__(self, estimate):
+        self.estimate = np.asarray(estimate, dtype=float)
 
 
 def one_shot_episode(
@@ -126,9 +115,9 @@ def one_shot_episode(
     if privileged and online:
         raise ValueError("one_shot_episode: privileged and online exclude each other")
     if privileged:
-        switcher = _Privileged(pset.normalize(truth))
+        switcher = _TaskFromStart(pset.normalize(truth))
     elif online:
-        switcher = _Online(pset.dim)
+        switcher = _TaskFromStart(np.zeros(pset.dim))
     elif switch_step is None:
         switcher = switching.Switcher(
             bundle.uncertainty_thresholds, bundle.time_cap_s, bundle.min_exploration_time_s
@@ -225,7 +214,7 @@ def _run_one(job):
         record_trace=record_trace,
         task_horizon_steps=_WORKER["horizon"],
         privileged=_WORKER["privileged"],
-        online=_WORKER.get("online", False),
+        online=_WORKER["online"],
     )
 
 
