@@ -177,7 +177,7 @@ class StrikeExpert:
         self.phase = np.zeros(num_envs, dtype=int)
         self.direction = np.zeros((num_envs, 2))
         self.speed = np.zeros(num_envs)
-        self.left = np.zeros(num_envs)
+        self.travel = np.zeros(num_envs)  # the strike's planned travel along its direction [m]
         self.start = np.zeros((num_envs, 2))
         self.settled = np.zeros(num_envs, dtype=int)
         self.done = np.zeros(num_envs)  # strike progress along its direction at the last step [m]
@@ -234,7 +234,7 @@ class StrikeExpert:
             for _ in range(6):  # k depends (weakly) on v: fixed-point iteration
                 k = self.model.factor(slide_features(mu, e, m, along, across, v, carry)) * self.speed_scale[i]
                 v = min(v_max, math.sqrt(2.0 * mu * layout.GRAVITY * slide / max(float(k), 0.05)))
-            self.phase[i], self.direction[i], self.speed[i], self.left[i] = STRIKE, a, v, travel
+            self.phase[i], self.direction[i], self.speed[i], self.travel[i] = STRIKE, a, v, travel
             self.start[i], self.done[i], self.steps[i] = pusher, 0.0, 0
             self.record[i] = {
                 "mu": mu,
@@ -256,12 +256,12 @@ class StrikeExpert:
             self.done[i], self.steps[i] = done, self.steps[i] + 1
             # on while one more step and the stopping distance keep the pusher short of the
             # planned travel (v <= room_speed(travel) lets the first step always drive)
-            if done + ahead * self.dt + stopping_distance(ahead) <= self.left[i]:
+            if done + ahead * self.dt + stopping_distance(ahead) <= self.travel[i]:
                 return self.direction[i] * v / self.max_speed
             # the last step: the command the pusher can slow to within the room left (the puck,
             # which the braking pusher releases, keeps the speed it had)
             self.phase[i] = STOP
-            last = final_speed(self.left[i] - done, ahead, self.dt)
+            last = final_speed(self.travel[i] - done, ahead, self.dt)
             if last > 0.0:
                 return self.direction[i] * min(last, v) / self.max_speed
         return np.zeros(2)
