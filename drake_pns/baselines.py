@@ -26,7 +26,8 @@ Methods (METHODS; the names are the keys of results.json, a public interface):
   perturbed by OSI_ACTION_NOISE), no exploration phase.
 - ``student``: DAgger (Ross et al. 2011, as in Chen et al. 2020): a history policy (5 stacked
   states, no property input) regressed on the privileged policy's actions in the states it
-  visits itself, the teacher acting with probability 0.5^iteration.
+  visits itself (`clone_task_actor`, as our expert warm start), the teacher acting with
+  probability 0.5^iteration.
 
 - ``ours_transformer``: ours with the Transformer estimator (the paper's alternative,
   ExplorationConfig.estimator_kind "transformer"): our task policy and sensitivity data, the
@@ -184,7 +185,7 @@ def evaluate_bundle(bundle, config: BaselinesConfig, *, explore=True, online=Fal
     return summarize_bundle(records, bundle, "training", time.perf_counter() - t0)
 
 
-def combine(method, summaries, env_steps, wall_s, seeds, *, explores):
+def combine(summaries, env_steps, wall_s, seeds, *, explores):
     """One results.json entry from per-seed summaries (module doc)."""
     from drake_pns.sensitivity import wilson_interval
 
@@ -209,46 +210,49 @@ def combine(method, summaries, env_steps, wall_s, seeds, *, explores):
     }
 
 
+def over_seeds(config, seeds, train, *, explores, **evaluate):
+    """The results entry of a method: for each seed, `train(seed)` -> (bundle, env steps)
+    (timed), then the bundle on the shared episodes (evaluate_bundle with `evaluate`)."""
+    summaries, steps, wall = [], [], 0.0
+    for s in seeds:
+        t0 = time.perf_counter()
+        bundle, env_steps = train(s)
+        wall += time.perf_counter() - t0
+        summary = evaluate_bundle(bundle, config, **evaluate)
+        wall += summary["wall_s"]
+        summaries.append(summary)
+        steps.append(env_steps)
+    return combine(summaries, steps, wall, seeds, explores=explores)
+
+
 # -- methods ---------------------------------------------------------------------------------------
 def _ours(config, ref_config, ref_report, log):
     from drake_pns.bundle import load_bundle
     from drake_pns.training.pipeline import run_pipeline
 
-    summaries, steps, wall = [], [], 0.0
-    for s in config.seeds:
+    def train(s):
         if s == ref_config.seed:
-            run, report_steps = Path(config.run_dir), int(ref_report["total_env_steps"])
+            run, env_steps = Path(config.run_dir), int(ref_report["total_env_steps"])
         else:
             run = config.out / "ours" / f"seed{s}"
-            t0 = time.perf_counter()
             log(f"ours: training seed {s} into {run}")
             stages = run_pipeline(
                 replace(ref_config, seed=s), run, resume=True, log=log, workers=config.workers
             )
-            wall += time.perf_counter() - t0
-            report_steps = int(sum(st.get("env_steps", 0) for st in stages.values()))
-        bundle = load_bundle(run / "deploy", config.task)
-        summary = evaluate_bundle(bundle, config)
-        wall += summary["wall_s"]
-        summaries.append(summary)
-        steps.append(report_steps)
-    return combine("ours", summaries, steps, wall, config.seeds, explores=True)
+            env_steps = int(sum(st.get("env_steps", 0) for st in stages.values()))
+        return load_bundle(run / "deploy", config.task), env_steps
+
+    return over_seeds(config, config.seeds, train, explores=True)
 
 
 def _no_exploration(config, ref_config, ref_report, log):
     from drake_pns.bundle import load_bundle
 
-    bundle = load_bundle(Path(config.run_dir) / "deploy", config.task)
-    summary = evaluate_bundle(bundle, config, explore=False)
     # nothing is trained: the task policy and the estimator are ours
-    return combine(
-        "no_exploration",
-        [summary],
-        [int(ref_report["total_env_steps"])],
-        summary["wall_s"],
-        [ref_config.seed],
-        explores=False,
-    )
+    def ours(s):
+        return load_bundle(Path(config.run_dir) / "deploy", config.task), int(ref_report["total_env_steps"])
+
+    return over_seeds(config, [ref_config.seed], ours, explores=False, explore=False)
 
 
 def dr_config(ref_config, method, seed, budget, warm_start_cost):
@@ -272,26 +276,22 @@ def _dr(method):
 
         budget = budget_of(config, ref_report)
         reference = load_bundle(Path(config.run_dir) / "deploy", config.task)
-        summaries, steps, wall = [], [], 0.0
-        for s in config.seeds:
+        warm_cost = int(ref_report["stages"]["task_policy"].get("warm_start_env_steps", 0))
+
+        def train(s):
             run_dir = config.out / method / f"seed{s}"
-            t0 = time.perf_counter()
             log(f"{method}: training seed {s} into {run_dir} ({budget} env steps)")
-            warm_cost = int(ref_report["stages"]["task_policy"].get("warm_start_env_steps", 0))
             summary = train_task_policy(
                 dr_config(ref_config, method, s, budget, warm_cost),
                 run_dir,
                 resume=(run_dir / "last.pt").exists(),
                 log=log,
             )
-            wall += time.perf_counter() - t0
             policy = load_task_policy(run_dir / "best.pt", config.task)
             # the task policy acts from step 0; the bundle's other parts are never used
-            result = evaluate_bundle(replace(reference, task_policy=policy), config, explore=False)
-            wall += result["wall_s"]
-            summaries.append(result)
-            steps.append(int(summary["env_steps"]))
-        return combine(method, summaries, steps, wall, config.seeds, explores=False)
+            return replace(reference, task_policy=policy), int(summary["env_steps"])
+
+        return over_seeds(config, config.seeds, train, explores=False, explore=False)
 
     return run
 
@@ -326,12 +326,11 @@ def _rerun_exploration(method, *, sensitivity=lambda sens: sens, exploration=lam
         sens = sensitivity(load_sensitivity(ref / "sensitivity" / "sensitivity.json", names=names))
         variant = replace(ref_config, exploration=exploration(ref_config.exploration))
         shared_steps = sum(int(ref_report["stages"][k]["env_steps"]) for k in ("task_policy", "sensitivity"))
-        summaries, steps, wall = [], [], 0.0
-        for s in config.seeds:
+
+        def train(s):
             run_dir = config.out / method / f"seed{s}"
             _share_first_stages(ref, run_dir, ref_report)
             save_sensitivity(run_dir / "sensitivity" / "sensitivity.json", sens)
-            t0 = time.perf_counter()
             log(f"{method}: exploration and switch thresholds, seed {s}, into {run_dir}")
             report = json.loads((run_dir / "training_report.json").read_text())["stages"]
             todo = [
@@ -348,13 +347,10 @@ def _rerun_exploration(method, *, sensitivity=lambda sens: sens, exploration=lam
                     log=log,
                     workers=config.workers,
                 )
-            wall += time.perf_counter() - t0
-            result = evaluate_bundle(load_bundle(run_dir / "deploy", config.task), config)
-            wall += result["wall_s"]
-            summaries.append(result)
             trained = sum(int(report[k]["env_steps"]) for k in ("exploration", "uncertainty_thresholds"))
-            steps.append(shared_steps + trained)
-        return combine(method, summaries, steps, wall, config.seeds, explores=True)
+            return load_bundle(run_dir / "deploy", config.task), shared_steps + trained
+
+        return over_seeds(config, config.seeds, train, explores=True)
 
     return run
 
@@ -445,34 +441,26 @@ def _up_osi(config, ref_config, ref_report, log):
     shared = int(ref_report["stages"]["task_policy"]["env_steps"])
     data_steps = _left_after(config, ref_report, shared, "up_osi")
     ex = ref_config.exploration
-    summaries, steps, wall = [], [], 0.0
-    for s in config.seeds:
-        t0 = time.perf_counter()
+
+    def train(s):
         torch.manual_seed(s)
         generator = torch.Generator().manual_seed(s)
-        vec = teacher_vec_config(ref_config, s, config.workers)
         rollouts, collected = [], 0
-        with VecEnv(vec) as env:
+        with VecEnv(teacher_vec_config(ref_config, s, config.workers)) as env:
             while collected < data_steps:
-                rollouts.append(
-                    teacher_rollout(
-                        env, reference.task_policy, pset, noise=OSI_ACTION_NOISE, generator=generator
-                    )
+                r = teacher_rollout(
+                    env, reference.task_policy, pset, noise=OSI_ACTION_NOISE, generator=generator
                 )
+                rollouts.append({"obs": r["obs"], "dones": r["dones"], "targets": r["targets"]})
                 collected += ROLLOUT_STEPS * env.num_envs
         log(f"up_osi: seed {s}, {collected} env steps of the privileged policy; fitting the OSI")
         osi = make_estimator(config.task, ex.estimator_kind, ex.ensemble_size, seed=s)
         optimizer = torch.optim.Adam(osi.parameters(), lr=ex.estimator_learning_rate)
-        rollouts = [{"obs": r["obs"], "dones": r["dones"], "targets": r["targets"]} for r in rollouts]
         fit_estimator(osi, optimizer, rollouts, OSI_EPOCHS, ex.estimator_minibatch_envs)
         osi.eval()
-        wall += time.perf_counter() - t0
-        bundle = replace(reference, estimator=osi, estimator_id=weights_id(osi))
-        summary = evaluate_bundle(bundle, config, online=True)
-        wall += summary["wall_s"]
-        summaries.append(summary)
-        steps.append(shared + collected)
-    return combine("up_osi", summaries, steps, wall, config.seeds, explores=False)
+        return replace(reference, estimator=osi, estimator_id=weights_id(osi)), shared + collected
+
+    return over_seeds(config, config.seeds, train, explores=False, online=True)
 
 
 def _student(config, ref_config, ref_report, log):
@@ -481,6 +469,7 @@ def _student(config, ref_config, ref_report, log):
     from drake_pns.bundle import load_bundle, make_task_policy
     from drake_pns.envs.vec_env import VecEnv
     from drake_pns.learning.checkpoints import save_checkpoint
+    from drake_pns.learning.imitation import clone_task_actor
     from drake_pns.properties import property_set
 
     pset = property_set(config.task)
@@ -488,14 +477,14 @@ def _student(config, ref_config, ref_report, log):
     shared = int(ref_report["stages"]["task_policy"]["env_steps"])
     per_round = -(-_left_after(config, ref_report, shared, "student") // DAGGER_ITERATIONS)
     batch = ref_config.task_policy.ppo.minibatch_size
-    summaries, steps, wall = [], [], 0.0
-    for s in config.seeds:
-        t0 = time.perf_counter()
+    # teacher_rollout's keys -> clone_task_actor's (the student reads no properties)
+    keys = {"stack": "stack", "props": "targets", "goal": "goal", "actions": "teacher_action"}
+
+    def train(s):
         torch.manual_seed(s)
         generator = torch.Generator().manual_seed(s)
         student = make_task_policy(config.task, property_input="none")
-        optimizer = torch.optim.Adam(student.parameters(), lr=ref_config.task_policy.ppo.learning_rate)
-        data, collected = {"stack": [], "goal": [], "teacher_action": []}, 0
+        data, collected = {k: [] for k in keys}, 0
         with VecEnv(teacher_vec_config(ref_config, s, config.workers)) as env:
             for i in range(DAGGER_ITERATIONS):
                 done = 0
@@ -503,25 +492,19 @@ def _student(config, ref_config, ref_report, log):
                     r = teacher_rollout(
                         env, reference.task_policy, pset, student=student, beta=0.5**i, generator=generator
                     )
-                    for k in data:
-                        data[k].append(r[k].flatten(0, 1))
+                    for k, source in keys.items():
+                        data[k].append(r[source].flatten(0, 1))
                     done += ROLLOUT_STEPS * env.num_envs
                 collected += done
                 x = {k: torch.cat(v) for k, v in data.items()}
-                for _ in range(DAGGER_EPOCHS):
-                    for idx in torch.randperm(len(x["goal"]), generator=generator).split(batch):
-                        mean = student.actor(student.features(x["stack"][idx], None, x["goal"][idx]))
-                        loss = (mean - x["teacher_action"][idx]).pow(2).mean()
-                        optimizer.zero_grad()
-                        loss.backward()
-                        optimizer.step()
+                mse, held_out = clone_task_actor(student, x, DAGGER_EPOCHS, batch, generator)
                 log(
-                    f"student: seed {s}, DAgger round {i + 1}/{DAGGER_ITERATIONS}, {len(x['goal'])} labelled states, MSE {loss.item():.4f}"
+                    f"student: seed {s}, DAgger round {i + 1}/{DAGGER_ITERATIONS}, {len(x['goal'])} labelled "
+                    f"states, MSE {mse:.4f} (held out {held_out:.4f})"
                 )
         student.eval()
-        run_dir = config.out / "student" / f"seed{s}"
         save_checkpoint(
-            run_dir / "best.pt",
+            config.out / "student" / f"seed{s}" / "best.pt",
             kind="task_policy",
             task=config.task,
             property_names=list(pset.names),
@@ -531,12 +514,9 @@ def _student(config, ref_config, ref_report, log):
             },
             state_dict={"policy": student.state_dict()},
         )
-        wall += time.perf_counter() - t0
-        summary = evaluate_bundle(replace(reference, task_policy=student), config, explore=False)
-        wall += summary["wall_s"]
-        summaries.append(summary)
-        steps.append(shared + collected)
-    return combine("student", summaries, steps, wall, config.seeds, explores=False)
+        return replace(reference, task_policy=student), shared + collected
+
+    return over_seeds(config, config.seeds, train, explores=False, explore=False)
 
 
 RUNNERS = {

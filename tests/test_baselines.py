@@ -113,14 +113,14 @@ def test_combine_over_seeds():
             "exploration_time_s_mean": 0.8,
         },
     ]
-    e = combine("ours", s, [100, 200], 12.0, (0, 1), explores=True)
+    e = combine(s, [100, 200], 12.0, (0, 1), explores=True)
     assert e["success_rate"] == pytest.approx(0.6) and e["success_rate_sd"] == pytest.approx(
         np.std([0.5, 0.7], ddof=1)
     )
     lo, hi = e["success_rate_ci95"]
     assert lo < 0.6 < hi and e["env_steps"] == 150 and e["seeds"] == [0, 1] and e["episodes"] == 10
     assert e["exploration_success_rate"] == pytest.approx(0.5)
-    assert combine("dr", s[:1], [1], 1.0, (0,), explores=False)["exploration_success_rate"] is None
+    assert combine(s[:1], [1], 1.0, (0,), explores=False)["exploration_success_rate"] is None
 
 
 def test_tiny_baselines_end_to_end_and_resume(tmp_path, half_succeed, monkeypatch):
