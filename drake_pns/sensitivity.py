@@ -300,16 +300,18 @@ def threshold(fit, p=DEFAULT_P, eps_max=ERROR_SPAN):
     """Largest eps* >= argmax g with g >= p * max g on [argmax, eps*] (brentq beyond the peak).
 
     The families are uni-modal by construction, so g decreases beyond the peak and the first
-    crossing is the answer. Raises ValueError for p outside (0, 1), a zero curve or a peak
-    beyond eps_max; returns Threshold(eps_max, saturated=True) if g stays above p * max g.
+    crossing is the answer. Raises ValueError for p outside (0, 1) or a zero curve; returns
+    Threshold(eps_max, saturated=True) if g stays above p * max g up to eps_max, or if its peak
+    lies beyond eps_max (success rising with the error over the whole range measured: the
+    property's error does not hurt there).
     """
     if not 0.0 < p < 1.0:
         raise ValueError(f"p must be in (0, 1), got {p}")
     eps_peak, g_peak = fit.peak()
     if g_peak <= 0.0:
         raise ValueError(f"{fit.family} fit has zero peak success rate: no threshold exists")
-    if eps_peak > eps_max:
-        raise ValueError(f"peak at eps = {eps_peak:g} lies beyond eps_max = {eps_max:g}")
+    if eps_peak >= eps_max:
+        return Threshold(float(eps_max), True)
     level = p * g_peak
     if fit(eps_max) >= level:
         return Threshold(float(eps_max), True)

@@ -102,6 +102,13 @@ def test_flat_curve_is_saturated_at_eps_max():
     assert th.saturated and th.value == 2.0
 
 
+def test_a_fit_peaking_beyond_the_measured_errors_is_saturated():
+    # success rising over the whole range (the peak at eps = 5 > eps_max = 2): no decline to cut
+    rising = sens.UnimodalFit("gaussian", (0.9, 5.0, 1.0))
+    th = sens.threshold(rising, 0.9, eps_max=2.0)
+    assert th.saturated and th.value == 2.0
+
+
 def test_threshold_rejects_bad_p_and_zero_curves():
     with pytest.raises(ValueError, match="p must be"):
         sens.threshold(sens.UnimodalFit("gaussian", (0.9, 0.0, 0.3)), 1.0)
