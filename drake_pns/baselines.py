@@ -13,6 +13,21 @@ Methods (METHODS; the names are the keys of results.json, a public interface):
   input (TaskPolicyConfig.property_input "none"), trained exactly as our task-policy stage is
   (same environments, shaping, expert warm start and PPO settings: the same tuning effort),
   with the whole budget; evaluated from step 0 (no exploration).
+- ``dr_lstm`` (the paper's DR+LSTM, after Peng et al. 2018 with PPO): no property input and
+  no stack but a memory: RecurrentTaskPolicyNet, the explorer's LSTM actor and critic on the
+  newest observation and the goal (TaskPolicyConfig.recurrent), trained and budgeted as dr
+  (recurrent PPO on whole environment columns of each rollout, the expert's demonstrations
+  cloned as sequences); evaluated from step 0, its memory starting with the episode. The
+  deployed Drake diagram runs stacked-state policies only; like every method here, it is
+  evaluated in the training simulator.
+- ``dr_stack_est`` (the paper's DR+Stack+Est, "one head for action computation and another for
+  property estimation"): dr_stack with an estimator (TaskPolicyConfig.property_input
+  "estimated": an MLP on the 5 stacked states, normalised) whose estimate of the normalised
+  properties the actor and critic read beside the states and the goal, detached, so PPO does
+  not shape it. It is regressed (MSE) on the true properties of every PPO update's rollout, and
+  in the warm start on the expert's demonstrations before the actor is cloned, so the cloned
+  actor reads the estimate, not the truth. Trained and budgeted as dr_stack; the estimator
+  costs no env steps of its own.
 - ``task_agnostic_min`` / ``task_agnostic_max``: the paper's threshold ablation. Our task policy
   and sensitivity data, every property's error threshold set to the smallest / largest
   task-informed one (over the properties the analysis found relevant) and every property made
@@ -28,12 +43,23 @@ Methods (METHODS; the names are the keys of results.json, a public interface):
   states, no property input) regressed on the privileged policy's actions in the states it
   visits itself (`clone_task_actor`, as our expert warm start), the teacher acting with
   probability 0.5^iteration.
+- ``rma`` (Kumar et al. 2021): phase 1, a privileged policy reading a latent z (LATENT_DIM 8) of
+  the properties from an encoder (property_input "encoded"; the encoder trained with the actor,
+  by the warm start and PPO that train dr's policy); phase 2, an
+  adaptation module (an MLP on the 5 stacked states, our observation history, where RMA reads
+  a longer one) regressed (MSE) on the phase-1 encoder's z of the true properties, in the states
+  the deployed policy visits: whole rollouts (ROLLOUT_STEPS steps, every training environment)
+  of phase 1's actor on the adaptation module's z, the module refitted on all the data after
+  each (RMA_EPOCHS passes). Deployed: phase 1's actor on the adaptation module's z (property
+  input "adapted"), from step 0. Budget: phase 1 (warm start and PPO) gets the budget less
+  RMA_ADAPTATION_FRACTION of it (rounded up to whole PPO updates, as dr's), phase 2 whole
+  rollouts until the rest of the budget is spent (at least one); env_steps counts both.
 
 - ``ours_transformer``: ours with the Transformer estimator (the paper's alternative,
   ExplorationConfig.estimator_kind "transformer"): our task policy and sensitivity data, the
   exploration and uncertainty-threshold stages rerun with it.
 
-Not built yet (NOT_BUILT, a ConfigError when asked for): dr_lstm, dr_stack_est, rma.
+Every comparison of the paper is built (NOT_BUILT is empty).
 
 Budget: `budget_env_steps` (0 = the reference run's training_report.json total_env_steps). A
 method that trains spends it on its own stages; the threshold ablation reuses our task policy
@@ -62,17 +88,28 @@ METHODS = (
     "no_exploration",
     "dr",
     "dr_stack",
+    "dr_lstm",
+    "dr_stack_est",
     "student",
     "up_osi",
+    "rma",
     "task_agnostic_min",
     "task_agnostic_max",
     "ours_transformer",
 )
 """The methods built, in results-table order."""
-NOT_BUILT = ("dr_lstm", "dr_stack_est", "rma")
-"""The paper's other comparisons, not built yet."""
-DR_VARIANTS = {"dr": 1, "dr_stack": 5}
-"""Domain-randomisation baselines -> states they read."""
+NOT_BUILT = ()
+"""The paper's comparisons not built yet (asking for one is a ConfigError)."""
+DR_VARIANTS = {
+    "dr": {"stack": 1, "property_input": "none"},
+    "dr_stack": {"stack": 5, "property_input": "none"},
+    "dr_lstm": {"property_input": "none", "recurrent": True},
+    "dr_stack_est": {"stack": 5, "property_input": "estimated"},
+    "rma": {"stack": 5, "property_input": "encoded"},
+}
+"""The methods whose policy our task-policy stage trains on domain randomisation (rma: its
+phase 1) -> their TaskPolicyConfig fields (the states they read or a memory, what they read
+of phi*)."""
 RESULTS_SCHEMA = "drake_pns.baselines/1"
 ROLLOUT_STEPS = 96
 """Steps per environment of one teacher rollout (4 s: every task episode of the privileged
@@ -86,6 +123,11 @@ DAGGER_ITERATIONS = 4
 """DAgger rounds; the budget is split evenly between them."""
 DAGGER_EPOCHS = 10
 """Regression passes over the aggregated data after each round."""
+RMA_ADAPTATION_FRACTION = 0.1
+"""Share of rma's budget its phase 2 (the adaptation module's rollouts) is planned to spend
+(our choice: a regression needs far less data than PPO)."""
+RMA_EPOCHS = 10
+"""Regression passes of rma's adaptation module over all its data after each rollout."""
 PAPER_STRIKING = {
     "ours": {"success_rate": 0.901, "exploration_success_rate": 0.923},
     "dr": {"success_rate": 0.254},
@@ -256,9 +298,9 @@ def _no_exploration(config, ref_config, ref_report, log):
 
 
 def dr_config(ref_config, method, seed, budget, warm_start_cost):
-    """The task-policy stage config of a domain-randomisation baseline: ours with no property
-    input, DR_VARIANTS[method] states, the seed `seed`, PPO's budget the whole budget less the
-    warm start's cost (`warm_start_cost` [env steps]: the expert's calibration and
+    """The task-policy stage config of a domain-randomisation baseline: ours with
+    DR_VARIANTS[method]'s states and property input, the seed `seed`, PPO's budget `budget`
+    less the warm start's cost (`warm_start_cost` [env steps]: the expert's calibration and
     demonstrations, as the reference run measured them)."""
     tp = replace(ref_config, seed=seed).resolved().task_policy
     ppo_steps = budget - (warm_start_cost if tp.warm_start_steps else 0)
@@ -266,7 +308,7 @@ def dr_config(ref_config, method, seed, budget, warm_start_cost):
         raise ConfigError(
             f"{method}: budget {budget} env steps leaves nothing after the warm start's {warm_start_cost}"
         )
-    return replace(tp, property_input="none", stack=DR_VARIANTS[method], total_env_steps=ppo_steps)
+    return replace(tp, **DR_VARIANTS[method], total_env_steps=ppo_steps)
 
 
 def _dr(method):
@@ -368,7 +410,7 @@ def _share_first_stages(ref, run_dir, ref_report):
         write_json_atomic(report_path, {"stages": stages, "shared_from": str(ref)})
 
 
-# -- rollouts of the privileged policy (up_osi, student) ---------------------------------------
+# -- rollouts of the privileged policy (up_osi, student, rma) -----------------------------------
 def _left_after(config, ref_report, shared, method):
     """The budget left [env steps] once our task policy's steps (which the method reuses) are
     counted; none left is a ConfigError."""
@@ -468,7 +510,6 @@ def _student(config, ref_config, ref_report, log):
 
     from drake_pns.bundle import load_bundle, make_task_policy
     from drake_pns.envs.vec_env import VecEnv
-    from drake_pns.learning.checkpoints import save_checkpoint
     from drake_pns.learning.imitation import clone_task_actor
     from drake_pns.properties import property_set
 
@@ -503,20 +544,97 @@ def _student(config, ref_config, ref_report, log):
                     f"states, MSE {mse:.4f} (held out {held_out:.4f})"
                 )
         student.eval()
-        save_checkpoint(
-            config.out / "student" / f"seed{s}" / "best.pt",
-            kind="task_policy",
-            task=config.task,
-            property_names=list(pset.names),
-            config={
-                "policy": student.hparams,
-                "dagger": {"iterations": DAGGER_ITERATIONS, "env_steps": collected},
-            },
-            state_dict={"policy": student.state_dict()},
-        )
+        record = {"iterations": DAGGER_ITERATIONS, "env_steps": collected}
+        save_checkpoint_of(config, "student", s, student, dagger=record)
         return replace(reference, task_policy=student), shared + collected
 
     return over_seeds(config, config.seeds, train, explores=False, explore=False)
+
+
+def _rma(config, ref_config, ref_report, log):
+    import torch
+
+    from drake_pns.bundle import load_bundle, load_task_policy
+    from drake_pns.envs.vec_env import VecEnv
+    from drake_pns.properties import property_set
+    from drake_pns.training.task_policy import train_task_policy
+
+    pset = property_set(config.task)
+    budget = budget_of(config, ref_report)
+    reference = load_bundle(Path(config.run_dir) / "deploy", config.task)
+    warm_cost = int(ref_report["stages"]["task_policy"].get("warm_start_env_steps", 0))
+    phase1_budget = budget - math.ceil(RMA_ADAPTATION_FRACTION * budget)
+
+    def train(s):
+        run_dir = config.out / "rma" / f"seed{s}"
+        log(f"rma: seed {s}, phase 1 into {run_dir / 'phase1'} ({phase1_budget} env steps)")
+        phase1 = train_task_policy(
+            dr_config(ref_config, "rma", s, phase1_budget, warm_cost),
+            run_dir / "phase1",
+            resume=(run_dir / "phase1" / "last.pt").exists(),
+            log=log,
+        )
+        base = load_task_policy(run_dir / "phase1" / "best.pt", config.task)
+        phase1_steps = int(phase1["env_steps"])
+        torch.manual_seed(s)  # the adaptation module's initialisation
+        with VecEnv(teacher_vec_config(ref_config, s, config.workers)) as env:
+            policy, phase2_steps, fits = fit_adaptation(
+                env,
+                base,
+                pset,
+                budget - phase1_steps,
+                ref_config.task_policy.ppo.minibatch_size,
+                torch.Generator().manual_seed(s),
+                log=lambda m: log(f"rma: seed {s}, {m}"),
+            )
+        record = {"phase1_env_steps": phase1_steps, "phase2_env_steps": phase2_steps, "adaptation_mse": fits}
+        save_checkpoint_of(config, "rma", s, policy, rma=record)
+        return replace(reference, task_policy=policy), phase1_steps + phase2_steps
+
+    return over_seeds(config, config.seeds, train, explores=False, explore=False)
+
+
+def fit_adaptation(env, base, pset, env_steps, minibatch, generator, *, log=print):
+    """RMA's phase 2 (module doc) on `env` (a VecEnv in task mode): `base`'s adapted policy
+    (TaskPolicyNet.adapted, an "encoded" base) acts in whole teacher_rollouts until `env_steps`
+    are spent (at least one); after each, its adaptation module is fitted (RMA_EPOCHS passes,
+    minibatches of `minibatch`) to base's latent of the true properties on every stack so far.
+    Returns (the adapted policy, env steps used, [MSE before, after] per fit)."""
+    import torch
+
+    from drake_pns.learning.imitation import LEARNING_RATE, fit_history_module
+
+    policy = base.adapted()
+    optimizer = torch.optim.Adam(policy.adaptation.parameters(), lr=LEARNING_RATE)
+    stacks, latents, fits, collected = [], [], [], 0
+    while not fits or collected < env_steps:
+        r = teacher_rollout(env, base, pset, student=policy, beta=0.0, generator=generator)
+        collected += ROLLOUT_STEPS * env.num_envs
+        with torch.no_grad():
+            stacks.append(r["stack"].flatten(0, 1))
+            latents.append(base.encode(r["targets"].flatten(0, 1)))
+        fit = fit_history_module(
+            policy, torch.cat(stacks), torch.cat(latents), optimizer, RMA_EPOCHS, minibatch, generator
+        )
+        fits.append(list(fit))
+        log(f"phase 2, {collected} env steps, adaptation MSE {fit[0]:.4f} -> {fit[1]:.4f}")
+    return policy.eval(), collected, fits
+
+
+def save_checkpoint_of(config, method, seed, policy, **record):
+    """A trained task policy as `<out>/<method>/seed<seed>/best.pt` (kind "task_policy", loadable
+    by load_task_policy), with `record` (how it was trained: plain values) in its config."""
+    from drake_pns.learning.checkpoints import save_checkpoint
+    from drake_pns.properties import property_set
+
+    return save_checkpoint(
+        config.out / method / f"seed{seed}" / "best.pt",
+        kind="task_policy",
+        task=config.task,
+        property_names=list(property_set(config.task).names),
+        config={"policy": policy.hparams, **record},
+        state_dict={"policy": policy.state_dict()},
+    )
 
 
 RUNNERS = {
@@ -524,8 +642,11 @@ RUNNERS = {
     "no_exploration": _no_exploration,
     "dr": _dr("dr"),
     "dr_stack": _dr("dr_stack"),
+    "dr_lstm": _dr("dr_lstm"),
+    "dr_stack_est": _dr("dr_stack_est"),
     "student": _student,
     "up_osi": _up_osi,
+    "rma": _rma,
     "task_agnostic_min": _rerun_exploration(
         "task_agnostic_min", sensitivity=lambda r: uniform_sensitivity(r, "min")
     ),

@@ -36,7 +36,7 @@ from drake_pns.envs.observation import ESTIMATOR_OBS_SCALE, OBS_DIM, OBS_SCALE, 
 from drake_pns.io import read_schema_json, write_json_atomic
 from drake_pns.learning.checkpoints import CheckpointError, load_checkpoint
 from drake_pns.learning.estimator import EstimatorEnsemble
-from drake_pns.learning.networks import ExplorationPolicyNet, TaskPolicyNet
+from drake_pns.learning.networks import ExplorationPolicyNet, RecurrentTaskPolicyNet, TaskPolicyNet
 from drake_pns.properties import property_set
 from drake_pns.sensitivity import load_sensitivity
 from drake_pns.tasks import CARTPOLE, EXPLORATION_TIME_CAP_S, get_task
@@ -73,7 +73,7 @@ class PolicyBundle:
     bundle was not loaded from a folder."""
 
     task: str
-    task_policy: TaskPolicyNet
+    task_policy: TaskPolicyNet | RecurrentTaskPolicyNet
     exploration_policy: ExplorationPolicyNet
     estimator: EstimatorEnsemble
     uncertainty_thresholds: np.ndarray
@@ -116,17 +116,24 @@ CARTPOLE_OBS_SCALE = (1.0, 1.0, 0.5, 1.0)
 rough size (track limit 3 m, pole limit pi/2 rad); the policy divides by it."""
 
 
-def make_task_policy(task, init_std=1.0, *, stack=None, property_input="privileged"):
+def make_task_policy(task, init_std=1.0, *, stack=None, property_input="privileged", recurrent=False):
     """A freshly initialised TaskPolicyNet for `task` (draws from torch's global RNG): the
     manipulation tasks read the 5-vector observation (scaled by OBS_SCALE) and the goal
     (centred on the target, 0.05 m scale); CartPole reads its 4-vector state and no goal.
-    `stack` and `property_input`: TaskPolicyNet's (the baselines' variants)."""
+    `stack` and `property_input`: TaskPolicyNet's (the baselines' variants); recurrent: a
+    RecurrentTaskPolicyNet on the same inputs instead (it reads no property and no stack)."""
     pset = property_set(task)
     variant = dict(stack=stack, property_input=property_input)
+    if recurrent:
+        if property_input != "none" or stack is not None:
+            raise ValueError("a recurrent task policy reads no property and no stack (property_input 'none')")
+        variant, net = {}, RecurrentTaskPolicyNet
+    else:
+        net = TaskPolicyNet
     if task == CARTPOLE:
         from drake_pns.envs.cartpole import CartPoleEnv  # its dims; imports pydrake, CartPole only
 
-        return TaskPolicyNet(
+        return net(
             obs_dim=CartPoleEnv.obs_dim,
             num_props=pset.dim,
             action_dim=CartPoleEnv.action_dim,
@@ -136,7 +143,7 @@ def make_task_policy(task, init_std=1.0, *, stack=None, property_input="privileg
             **variant,
         )
     L = get_task(task).layout
-    return TaskPolicyNet(
+    return net(
         obs_dim=OBS_DIM,
         num_props=pset.dim,
         obs_mean=torch.zeros(OBS_DIM),
@@ -171,10 +178,15 @@ def make_estimator(task, kind="lstm", size=5, seed=0):
 
 
 def load_task_policy(path, task):
-    """A TaskPolicyNet from a checkpoint of the task-policy stage (checked on load), in eval mode."""
+    """A TaskPolicyNet (or, hparams "recurrent", a RecurrentTaskPolicyNet) from a checkpoint of
+    the task-policy stage (checked on load), in eval mode."""
     pset = property_set(task)
     ckpt = load_checkpoint(path, "task_policy", task, pset.names)
-    policy = TaskPolicyNet(**ckpt["config"]["policy"])
+    hp = dict(ckpt["config"]["policy"])
+    if hp.pop("recurrent", False):
+        policy = RecurrentTaskPolicyNet(**hp | {"hidden": tuple(hp["hidden"])})
+    else:
+        policy = TaskPolicyNet(**hp)
     _load_state(policy, ckpt["state_dict"]["policy"], path)
     return policy.eval()
 

@@ -9,7 +9,9 @@ stage (switch forced at a given step) and by ``pns evaluate`` (switch by the rul
    units) and the time decide the switch (``Switcher``), which latches the estimate;
 2. exploring: the exploration policy's deterministic action; after the switch: the task
    policy's deterministic action from the last 5 observations (kept from the episode start, so
-   at the switch it holds real history), the latched estimate and the goal;
+   at the switch it holds real history), the latched estimate and the goal (a recurrent task
+   policy, the DR+LSTM baseline's: from the newest observation and the goal, its memory
+   starting at the switch);
 3. the training environment steps (ManipulationEnv, task rules: a workspace violation during
    exploration already fails the episode).
 
@@ -111,6 +113,8 @@ def one_shot_episode(
     hist = ObservationHistory(1, obs.shape[0])
     stack = hist.reset(_t(obs))
     hidden = bundle.exploration_policy.initial_hidden(1)
+    task_policy = bundle.task_policy
+    task_hidden = task_policy.initial_hidden(1) if task_policy.recurrent else None
     est_state = bundle.estimator.initial_state(1)
     if privileged and online:
         raise ValueError("one_shot_episode: privileged and online exclude each other")
@@ -142,9 +146,13 @@ def one_shot_episode(
                 switcher.update(k * dt, est_n, std_n)
             if switcher.mode == switching.EXPLORE:
                 action, _, _, hidden = bundle.exploration_policy.act(_t(obs), hidden, deterministic=True)
+            elif task_policy.recurrent:
+                x = task_policy.inputs(_t(obs), goal)
+                action, _, _, task_hidden = task_policy.act(x, task_hidden, deterministic=True)
+                task_steps += 1
             else:
                 latched = torch.as_tensor(switcher.estimate, dtype=torch.float32)[None]
-                action, _ = bundle.task_policy.act(stack, latched, goal, deterministic=True)
+                action, _ = task_policy.act(stack, latched, goal, deterministic=True)
                 task_steps += 1
             result = env.step(action[0].numpy())
             k += 1

@@ -1,6 +1,6 @@
 """`pns baselines` (drake_pns.baselines): its config errors, the threshold ablation's uniform
 thresholds, the property-blind task policy of the DR baselines, and one tiny end-to-end call
-(a tiny pipeline run as the reference, three methods, results.json and its resume)."""
+(a tiny pipeline run as the reference, nine methods, results.json and its resume)."""
 
 import json
 from dataclasses import replace
@@ -12,6 +12,7 @@ from test_pipeline import gate_dynamic_friction, tiny_config
 
 from drake_pns.baselines import (
     METHODS,
+    NOT_BUILT,
     BaselinesConfig,
     check_results,
     combine,
@@ -20,6 +21,7 @@ from drake_pns.baselines import (
 )
 from drake_pns.bundle import load_task_policy, make_task_policy
 from drake_pns.config import ConfigError
+from drake_pns.learning.checkpoints import load_checkpoint
 from drake_pns.properties import property_set
 from drake_pns.sensitivity import (
     PropertySensitivity,
@@ -29,15 +31,21 @@ from drake_pns.sensitivity import (
     load_sensitivity,
     save_sensitivity,
 )
+from drake_pns.training.task_policy import TaskPolicyConfig
 
 
 def test_config_names_what_is_wrong():
     with pytest.raises(ConfigError, match="run_dir"):
         BaselinesConfig()
-    with pytest.raises(ConfigError, match="rma not built yet"):
-        BaselinesConfig(run_dir="x", methods=("dr", "rma"))
-    with pytest.raises(ConfigError, match="dr_lstm, dr_stack_est, rma not built yet"):
-        BaselinesConfig(run_dir="x", methods=("dr_lstm", "dr_stack_est", "rma"))
+    assert NOT_BUILT == ()
+    order = METHODS.index  # the results table's: each DR variant after the last, rma after up_osi
+    assert order("dr_stack") + 1 == order("dr_lstm") == order("dr_stack_est") - 1
+    assert order("rma") == order("up_osi") + 1
+    # the task-policy stage trains the DR variants and rma's phase 1, not rma's deployed policy
+    with pytest.raises(ConfigError, match="reads no property"):
+        TaskPolicyConfig(recurrent=True)
+    with pytest.raises(ConfigError, match="'adapted'"):
+        TaskPolicyConfig(property_input="adapted")
     with pytest.raises(ConfigError, match="unknown method"):
         BaselinesConfig(run_dir="x", methods=("drr",))
     with pytest.raises(ConfigError, match="distinct"):
@@ -123,9 +131,39 @@ def test_combine_over_seeds():
     assert combine(s[:1], [1], 1.0, (0,), explores=False)["exploration_success_rate"] is None
 
 
+def _check_dr_stack_est(run, entry):
+    """dr_stack_est: dr's budget, a policy that reads its own estimate and not the properties,
+    the estimator's regression after each PPO update lowering its error over the run."""
+    assert entry["env_steps"] == 256 and entry["exploration_success_rate"] is None
+    policy = load_task_policy(run / "best.pt", "striking")
+    assert not policy.privileged and policy.property_input == "estimated" and policy.hparams["stack"] == 5
+    obs, goal, props = torch.randn(3, 5, 5), torch.randn(3, 2), torch.rand(3, 6) * 2 - 1
+    assert torch.equal(policy(obs, props, goal)[0], policy(obs, -props, goal)[0])
+    updates = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    # 64 samples and 2 gradient steps per update: one update may not improve, the run does
+    assert len(updates) == 4
+    assert sum(u["estimator_mse"] for u in updates) < sum(u["estimator_mse_before"] for u in updates)
+
+
+def _check_rma(run, entry):
+    """rma: phase 1 on the budget less RMA_ADAPTATION_FRACTION (180 of 200 -> 3 PPO updates of
+    8 x 8 steps), phase 2 whole rollouts (96 x 8) until the rest is spent; the deployed policy
+    is phase 1's actor on the adaptation module's latent, and the module's fit lowered its error."""
+    phase1 = load_task_policy(run / "phase1" / "best.pt", "striking")
+    deployed = load_task_policy(run / "best.pt", "striking")
+    assert phase1.privileged and phase1.property_input == "encoded"
+    assert not deployed.privileged and deployed.property_input == "adapted"
+    assert all(torch.equal(a, b) for a, b in zip(phase1.actor.parameters(), deployed.actor.parameters()))
+    record = load_checkpoint(run / "best.pt", "task_policy", "striking", property_set("striking").names)
+    rma = record["config"]["rma"]
+    assert rma["phase1_env_steps"] == 3 * 64 and rma["phase2_env_steps"] == 96 * 8
+    assert entry["env_steps"] == 3 * 64 + 96 * 8
+    assert len(rma["adaptation_mse"]) == 1 and rma["adaptation_mse"][0][1] < rma["adaptation_mse"][0][0]
+
+
 def test_tiny_baselines_end_to_end_and_resume(tmp_path, half_succeed, monkeypatch):
-    """A tiny pipeline run stands for ours; no_exploration, dr and task_agnostic_min run on it
-    (2 episodes each), results.json holds every entry, and a second call keeps them."""
+    """A tiny pipeline run stands for ours; nine methods run on it (2 episodes each),
+    results.json holds every entry, and a second call keeps them."""
     from drake_pns.training.pipeline import run_pipeline
 
     ref = tmp_path / "ref"
@@ -141,9 +179,20 @@ def test_tiny_baselines_end_to_end_and_resume(tmp_path, half_succeed, monkeypatc
     )
     save_sensitivity(path, replace(sens, properties=marked))
 
+    methods = (
+        "no_exploration",
+        "dr",
+        "dr_lstm",
+        "dr_stack_est",
+        "student",
+        "up_osi",
+        "rma",
+        "task_agnostic_min",
+        "ours_transformer",
+    )
     config = BaselinesConfig(
         run_dir=str(ref),
-        methods=("no_exploration", "dr", "student", "up_osi", "task_agnostic_min", "ours_transformer"),
+        methods=methods,
         episodes=2,
         seed=5,
         budget_env_steps=200,
@@ -152,14 +201,7 @@ def test_tiny_baselines_end_to_end_and_resume(tmp_path, half_succeed, monkeypatc
     out = tmp_path / "results.json"
     results = check_results(run_baselines(config, out, log=lambda m: None))
     on_disk = check_results(json.loads(out.read_text()))
-    assert on_disk["methods"].keys() == {
-        "no_exploration",
-        "dr",
-        "student",
-        "up_osi",
-        "task_agnostic_min",
-        "ours_transformer",
-    }
+    assert list(on_disk["methods"]) == list(methods)
     assert results["budget_env_steps"] == 200 and results["episodes"] == 2 and results["seed"] == 5
     m = on_disk["methods"]
     # whole PPO updates (8 steps x 8 environments) until the budget is reached
@@ -168,6 +210,10 @@ def test_tiny_baselines_end_to_end_and_resume(tmp_path, half_succeed, monkeypatc
     assert not load_task_policy(ref / "baselines" / "student" / "seed0" / "best.pt", "striking").privileged
     # our 128 task-policy steps, then whole teacher rollouts (96 steps x 8 environments) past the budget
     assert m["up_osi"]["env_steps"] == 128 + 96 * 8 and m["student"]["env_steps"] == 128 + 4 * 96 * 8
+    assert m["dr_lstm"]["env_steps"] == 256
+    assert load_task_policy(ref / "baselines" / "dr_lstm" / "seed0" / "best.pt", "striking").recurrent
+    _check_dr_stack_est(ref / "baselines" / "dr_stack_est" / "seed0", m["dr_stack_est"])
+    _check_rma(ref / "baselines" / "rma" / "seed0", m["rma"])
     # the ablation's own sensitivity file: every property at the smallest informed threshold
     ablated = load_sensitivity(
         ref / "baselines" / "task_agnostic_min" / "seed0" / "sensitivity" / "sensitivity.json"

@@ -8,7 +8,7 @@ from pydrake.geometry import Meshcat, MeshcatParams
 from pydrake.systems.analysis import InitializeParams, Simulator
 
 from drake_pns import layout
-from drake_pns.bundle import untrained_bundle
+from drake_pns.bundle import make_task_policy, untrained_bundle
 from drake_pns.deploy.diagram import BuildDeployedDiagram, run_episode
 from drake_pns.deploy.systems import (
     ActionToVelocity,
@@ -150,24 +150,43 @@ def test_exploration_policy_system_equals_the_net_deterministic_and_clipped(bund
             np.testing.assert_array_equal(out[k]["action"], np.clip(action.double().numpy()[0], -1, 1))
 
 
-def test_task_policy_system_equals_the_net_on_the_same_history(bundle):
+def _task_policy_variant(bundle, variant):
+    """The bundle's task policy, or a baseline's (drake_pns.baselines) of the same task."""
+    if variant == "privileged":
+        return bundle.task_policy
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(4)
+        if variant == "adapted":  # rma's deployed policy
+            return make_task_policy("striking", property_input="encoded").adapted().eval()
+        return make_task_policy("striking", property_input=variant).eval()
+
+
+@pytest.mark.parametrize("variant", ["privileged", "none", "estimated", "adapted"])
+def test_task_policy_system_equals_the_net_on_the_same_history(bundle, variant):
     obs = random_observations(7)
     props = np.random.default_rng(2).uniform(-1, 1, size=(7, P))
     goal = np.array(layout.STRIKING.target_center)
     steps = [{"observation": o, "estimate": e} for o, e in zip(obs, props)]
-    out = drive(TaskPolicySystem(bundle.task_policy, goal), steps)
+    policy = _task_policy_variant(bundle, variant)
+    out = drive(TaskPolicySystem(policy, goal), steps)
     hist = ObservationHistory(1, 5)
     with torch.inference_mode():
         for k, (o, e) in enumerate(zip(obs, props)):
             o_t = torch.tensor(o, dtype=torch.float32)[None]
             stack = hist.reset(o_t) if k == 0 else hist.push(o_t, torch.zeros(1, dtype=torch.bool))
-            action, _ = bundle.task_policy.act(
+            action, _ = policy.act(
                 stack,
                 torch.tensor(e, dtype=torch.float32)[None],
                 torch.tensor(goal, dtype=torch.float32)[None],
                 deterministic=True,
             )
             np.testing.assert_array_equal(out[k]["action"], np.clip(action.double().numpy()[0], -1, 1))
+
+
+def test_task_policy_system_refuses_a_recurrent_policy():
+    recurrent = make_task_policy("striking", property_input="none", recurrent=True)
+    with pytest.raises(ValueError, match="training simulator only"):
+        TaskPolicySystem(recurrent, [0.35, 0.0])
 
 
 # -- the switcher ------------------------------------------------------------------------------

@@ -230,3 +230,56 @@ def test_warm_start_is_refused_for_other_tasks(tmp_path):
     cfg = replace(_tiny(64), vec=VecEnvConfig(env=EnvConfig(task="edge_pushing"), num_envs=8, num_workers=1))
     with pytest.raises(ValueError, match="striking only"):
         train_task_policy(cfg, tmp_path)
+
+
+def test_estimated_policy_warm_start_clones_the_actor_on_the_fitted_estimate(tmp_path, monkeypatch):
+    """A policy with its own estimator (the dr_stack_est baseline): the warm start fits the
+    estimator to the demonstrations before the actor is cloned, every PPO update regresses it on
+    its rollout, and a resumed run continues with the estimator's optimizer."""
+    import drake_pns.training.task_policy as tp
+
+    at_cloning = {}
+
+    def clone(policy, data, *args):
+        with torch.no_grad():
+            at_cloning["mse"] = ((policy.history_estimate(data["stack"]) - data["props"]) ** 2).mean().item()
+        return clone_task_actor(policy, data, *args)
+
+    monkeypatch.setattr(tp, "clone_task_actor", clone)
+    out = train_task_policy(_tiny(64, property_input="estimated", eval_episodes=10), tmp_path)
+    ws = out["warm_start"]
+    assert ws["estimator_mse"] < ws["estimator_mse_before"]
+    assert at_cloning["mse"] == pytest.approx(ws["estimator_mse"], rel=1e-4)  # fitted, then cloned
+    updates = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert len(updates) == 1 and updates[0]["estimator_mse"] < updates[0]["estimator_mse_before"]
+    ckpt = load_checkpoint(tmp_path / "last.pt", "task_policy", "striking", STRIKING.names)
+    assert {"policy", "optimizer", "estimator_optimizer"} <= set(ckpt["state_dict"])
+    out2 = train_task_policy(_tiny(128, property_input="estimated", eval_episodes=10), tmp_path, resume=True)
+    assert out2["ppo_env_steps"] == 128
+
+
+def test_recurrent_policy_warm_start_clones_the_demonstrations_as_sequences(tmp_path):
+    """DR+LSTM's policy (dr_lstm): the demonstrations (step-major samples) become per-environment
+    sequences of [newest observation, goal]; the warm start and two PPO updates run, and the
+    checkpoint loads as the recurrent policy."""
+    from drake_pns.bundle import load_task_policy
+    from drake_pns.training.task_policy import _as_sequences
+
+    policy = make_task_policy("striking", property_input="none", recurrent=True)
+    S, N = 6, 2  # 3 steps of 2 environments
+    data = {
+        "stack": torch.arange(S * 5 * 5, dtype=torch.float32).reshape(S, 5, 5),
+        "goal": torch.arange(S * 2, dtype=torch.float32).reshape(S, 2),
+        "actions": torch.arange(S * 2, dtype=torch.float32).reshape(S, 2),
+        "dones": torch.tensor([False, False, True, False, False, False]),
+    }
+    seq = _as_sequences(policy, data, N)
+    assert seq["obs"].shape == (3, 2, 7) and seq["dones"][1].tolist() == [True, False]
+    assert torch.equal(seq["obs"][1, 0], torch.cat([data["stack"][2, 0], data["goal"][2]]))  # step 1, env 0
+    assert torch.equal(seq["actions"][2, 1], data["actions"][5])
+    out = train_task_policy(_tiny(128, property_input="none", recurrent=True, eval_episodes=10), tmp_path)
+    ws = out["warm_start"]
+    assert math.isfinite(ws["bc_train_mse"]) and math.isfinite(ws["bc_held_out_mse"])
+    assert out["ppo_env_steps"] == 128 and out["updates"] == 2
+    loaded = load_task_policy(tmp_path / "best.pt", "striking")
+    assert loaded.recurrent and loaded.hparams == policy.hparams

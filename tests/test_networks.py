@@ -6,8 +6,10 @@ import pytest
 import torch
 
 from drake_pns.envs.observation import OBS_DIM
+from drake_pns.learning.imitation import actor_parameters, clone_recurrent_actor, fit_history_module
 from drake_pns.learning.networks import (
     HISTORY_LENGTH,
+    LATENT_DIM,
     ExplorationPolicyNet,
     ObservationHistory,
     TaskPolicyNet,
@@ -178,3 +180,127 @@ def test_evaluate_freeze_actor_leaves_actor_and_std_without_gradient(recurrent):
         critic_moved = any(g is not None and g.any() for n, g in grads.items() if n.startswith("critic."))
         assert critic_moved and actor_moved != freeze and std_moved != freeze
     assert all(torch.equal(a, b) for a, b in zip(terms[False], terms[True]))  # same values either way
+
+
+def _moved(net, prefix):
+    return any(p.grad is not None and p.grad.any() for n, p in net.named_parameters() if n.startswith(prefix))
+
+
+def test_estimated_variant_reads_its_own_estimate_which_ppo_does_not_train():
+    net = _task_net(property_input="estimated")
+    obs, props, goal = _task_inputs()
+    assert not net.privileged and net.actor[0].in_features == HISTORY_LENGTH * OBS_DIM + P + 2
+    assert net.history_estimate(obs).shape == (N, P)
+    # the properties given are not read; the estimate is, detached
+    assert torch.equal(net(obs, props, goal)[0], net(obs, -props, goal)[0])
+    log_prob, entropy, value, *_ = net.evaluate(obs, props, goal, torch.randn(N, A))
+    (log_prob.sum() + value.sum()).backward()
+    assert _moved(net, "actor.") and _moved(net, "critic.") and not _moved(net, "estimator.")
+    ppo = {id(p) for p in net.ppo_parameters()}
+    assert not any(id(p) in ppo for p in net.estimator.parameters())
+    assert len(ppo) == len(list(net.parameters())) - len(list(net.estimator.parameters()))
+    action = net(obs, props, goal)[0]
+    with torch.no_grad():  # another estimate, another action
+        net.estimator[-1].bias.add_(1.0)
+    assert not torch.allclose(net(obs, props, goal)[0], action)
+
+
+def test_encoded_variant_trains_its_encoder_with_the_actor_not_the_critic():
+    net = _task_net(property_input="encoded")
+    obs, props, goal = _task_inputs()
+    assert net.privileged and net.encode(props).shape == (N, LATENT_DIM)
+    assert net.actor[0].in_features == HISTORY_LENGTH * OBS_DIM + LATENT_DIM + 2
+    assert not torch.allclose(net(obs, props, goal)[2], net(obs, -props, goal)[2])
+    _, _, value, mean, _ = net.evaluate(obs, props, goal, torch.randn(N, A))
+    value.sum().backward()
+    assert _moved(net, "critic.") and not _moved(net, "encoder.")
+    net.zero_grad()
+    mean.sum().backward()
+    assert _moved(net, "encoder.")
+    # behaviour cloning fits the mean's whole path: the encoder with the actor
+    cloned = {id(p) for p in actor_parameters(net)}
+    assert all(id(p) in cloned for p in net.encoder.parameters())
+    assert not any(id(p) in cloned for p in net.critic.parameters())
+
+
+class _Fixed(torch.nn.Module):
+    def __init__(self, z):
+        super().__init__()
+        self.z = z
+
+    def forward(self, x):
+        return self.z
+
+
+def test_adapted_variant_is_phase_one_acting_on_the_adaptation_modules_latent():
+    base = _task_net(property_input="encoded", obs_std=torch.full((OBS_DIM,), 2.0))
+    obs, props, goal = _task_inputs()
+    adapted = base.adapted()
+    assert adapted.hparams == {**base.hparams, "property_input": "adapted"} and not adapted.privileged
+    assert not hasattr(adapted, "encoder") and adapted.history_estimate(obs).shape == (N, LATENT_DIM)
+    assert torch.equal(adapted.obs_norm.std, base.obs_norm.std)
+    # with the encoder's latent as the adaptation module's output, it acts as phase 1 did
+    with torch.no_grad():
+        adapted.adaptation = _Fixed(base.encode(props))
+        assert torch.allclose(adapted(obs, -props, goal)[0], base(obs, props, goal)[0])
+    with pytest.raises(ValueError, match="encoded"):
+        _task_net().adapted()
+    with pytest.raises(ValueError, match="computes nothing"):
+        _task_net().history_estimate(obs)
+
+
+def test_fit_history_module_lowers_the_regression_error():
+    net = _task_net(property_input="estimated")
+    torch.manual_seed(1)
+    stack = torch.randn(256, HISTORY_LENGTH, OBS_DIM)
+    targets = torch.tanh(stack[:, 0, :1].expand(256, P))  # a function of the newest state
+    opt = torch.optim.Adam(net.estimator.parameters(), lr=1e-3)
+    actor = [p.clone() for p in net.actor.parameters()]
+    with torch.no_grad():
+        untrained = ((net.history_estimate(stack) - targets) ** 2).mean().item()
+    before, after = fit_history_module(net, stack, targets, opt, 20, 64, torch.Generator().manual_seed(0))
+    assert before == pytest.approx(untrained, rel=1e-5) and after < 0.2 * before
+    assert all(torch.equal(a, b) for a, b in zip(actor, net.actor.parameters()))
+
+
+def test_recurrent_task_policy_reads_the_newest_observation_and_the_goal_normalised():
+    from drake_pns.bundle import make_task_policy
+
+    torch.manual_seed(0)
+    net = make_task_policy("striking", property_input="none", recurrent=True)
+    stacked = make_task_policy("striking", property_input="none")
+    assert net.recurrent and not stacked.recurrent and not net.privileged
+    assert net.actor.lstm.input_size == OBS_DIM + 2 and net.hparams["recurrent"]
+    # its normalisation is the stacked policy's: the observation's, then the goal's
+    assert torch.equal(net.obs_norm.mean, torch.cat([stacked.obs_norm.mean, stacked.goal_norm.mean]))
+    assert torch.equal(net.obs_norm.std, torch.cat([stacked.obs_norm.std, stacked.goal_norm.std]))
+    obs, goal = torch.randn(N, OBS_DIM), torch.randn(N, 2)
+    x = net.inputs(obs, goal)
+    action, log_prob, value, hidden = net.act(x, net.initial_hidden(N))
+    assert action.shape == (N, A) and value.shape == (N,) and len(hidden) == 4
+    other_goal, _, _, _ = net.act(net.inputs(obs, goal + 1.0), net.initial_hidden(N), deterministic=True)
+    assert not torch.allclose(other_goal, net.act(x, net.initial_hidden(N), deterministic=True)[0])
+    assert len(net.ppo_parameters()) == len(list(net.parameters()))
+    with pytest.raises(ValueError, match="no property"):
+        make_task_policy("striking", recurrent=True)
+
+
+def test_clone_recurrent_actor_learns_what_only_memory_tells():
+    """The action is the previous observation (dim 0; 0 at an episode's start), which the actor
+    sees only through its memory; at a chunk's first step that memory is the one carried from
+    the chunk before."""
+    torch.manual_seed(0)
+    net = ExplorationPolicyNet(obs_dim=3, action_dim=A, init_std=0.3)
+    T, n = 24, 30
+    torch.manual_seed(3)
+    obs = torch.randn(T, n, 3)
+    dones = torch.zeros(T, n, dtype=torch.bool)
+    dones[11] = True  # a second episode from t = 12
+    previous = torch.cat([torch.zeros(1, n, 1), obs[:-1, :, :1]])
+    previous[12] = 0.0
+    data = {"obs": obs, "dones": dones, "actions": previous.expand(T, n, A).clone()}
+    train, held_out = clone_recurrent_actor(net, data, 20, 64, 8, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        err = ((net(obs, dones, net.initial_hidden(n))[0] - data["actions"]) ** 2).mean(dim=(1, 2))
+    # the targets' variance is 1 (0 at the episode starts)
+    assert train < 0.05 and held_out < 0.05 and err[[8, 16]].max() < 0.05

@@ -277,6 +277,11 @@ class TaskPolicySystem(_TorchSystem):
     """
 
     def __init__(self, policy, goal, *, control_period=1.0 / CONTROL_HZ):
+        if policy.recurrent:
+            raise ValueError(
+                "TaskPolicySystem runs a stacked-state TaskPolicyNet; a recurrent task policy (the dr_lstm "
+                "baseline's) runs in the training simulator only (drake_pns.evaluation)"
+            )
         super().__init__(policy, control_period)
         hp = policy.hparams
         self._history_shape = (1, hp["history"], hp["obs_dim"])

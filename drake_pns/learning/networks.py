@@ -10,13 +10,17 @@ P = properties, G = goal dim, A = action dim):
   normalisation constants are buffers of the module (saved in its state_dict), so deployment
   cannot drift from training. Actor 256-128-64 Tanh + linear head -> Gaussian mean (N, A),
   unbounded: the environment clips actions to [-1, 1]. State-independent log-std (A,).
-  Critic: same hidden sizes, output (N,).
+  Critic: same hidden sizes, output (N,). The baselines' variants read fewer states, or
+  something else in place of phi* (PROPERTY_INPUTS): every variant takes the same arguments.
 - ``ExplorationPolicyNet`` (pi_exp): obs (N, D) -> LSTM(128) -> 256-64 Tanh -> linear (A) for the
   actor; a *separate* LSTM(128) -> 256-64 Tanh -> linear (1) for the critic (as rsl_rl's
   ``ActorCriticRecurrent``): the value loss then never reshapes the actor's memory, and the two
   memories can be reset and truncated alike. The hidden state is passed explicitly (never kept
   in the module) so that a Drake LeafSystem can keep it in its Context and cloned contexts
   behave; ``reset_hidden`` zeroes it where an episode ended.
+- ``RecurrentTaskPolicyNet`` (the DR+LSTM baseline's task policy): the explorer's two LSTMs on
+  the newest observation and the goal, ``inputs(obs (N, D), goal (N, G))`` (N, D + G); no
+  property input. Callers tell it from a TaskPolicyNet by ``recurrent``.
 
 Done convention (as ``drake_pns.envs.vec_env``): ``dones[t]`` marks that the step taken at t
 ended the episode, so ``obs[t + 1]`` is the first observation of a new one; recurrent state is
@@ -160,9 +164,19 @@ class ObservationHistory:
 
 
 # -- privileged task policy --------------------------------------------------------------------
-PROPERTY_INPUTS = ("privileged", "none")
-"""What a TaskPolicyNet reads of the properties: "privileged", the paper's task policy's phi*;
-"none", nothing (the domain-randomisation baselines, drake_pns.baselines)."""
+PROPERTY_INPUTS = ("privileged", "none", "estimated", "encoded", "adapted")
+"""What a TaskPolicyNet reads of the properties: "privileged", phi* itself (the paper's task
+policy); the baselines' variants (drake_pns.baselines): "none", nothing (domain randomisation);
+"estimated", its own estimator's estimate of phi* from the stacked states (DR+Stack+Est);
+"encoded", a latent z = encoder(phi*) (RMA's phase 1, privileged); "adapted", z from an
+adaptation module on the stacked states (RMA as deployed)."""
+LATENT_DIM = 8
+"""Size of RMA's latent z (Kumar et al. 2021: 8)."""
+PROPERTY_MODULE_HIDDEN = (256, 128)
+"""Tanh hidden layers of the estimator, the encoder and the adaptation module."""
+FROM_HISTORY = {"estimated": "estimator", "adapted": "adaptation"}
+"""Variants that compute their property input from the stacked states -> that module's name.
+Regression trains it (never PPO: its output reaches the actor and critic detached)."""
 
 
 class TaskPolicyNet(nn.Module):
@@ -170,8 +184,18 @@ class TaskPolicyNet(nn.Module):
 
     It is always given the history (N, history, D) and the properties (N, P), so training,
     evaluation and the deployed diagram call every variant alike; `stack` (<= history) is how
-    many of the newest states it reads, `property_input` whether it reads phi* (PROPERTY_INPUTS).
-    The paper's task policy: stack = history = 5, property_input "privileged"."""
+    many of the newest states it reads, `property_input` what it reads of phi* (PROPERTY_INPUTS).
+    The paper's task policy: stack = history = 5, property_input "privileged".
+
+    The variants' own modules, each a PROPERTY_MODULE_HIDDEN Tanh MLP: "estimated" has
+    ``estimator`` (S*D normalised stacked states -> P, the normalised properties' estimate),
+    "encoded" ``encoder`` (P -> latent_dim), "adapted" ``adaptation`` (S*D -> latent_dim).
+    ``history_estimate`` is the estimator's or the adaptation module's output with its graph,
+    for their regression; the actor and critic read it detached. In "encoded" the encoder is
+    trained with the actor (PPO, behaviour cloning) and the critic reads z detached, so the
+    value loss (and critic-only updates) never move the actor's input."""
+
+    recurrent = False  # no memory but the stacked states (RecurrentTaskPolicyNet has one)
 
     def __init__(
         self,
@@ -188,6 +212,7 @@ class TaskPolicyNet(nn.Module):
         init_std=1.0,
         stack=None,
         property_input="privileged",
+        latent_dim=LATENT_DIM,
     ):
         super().__init__()
         stack = history if stack is None else int(stack)
@@ -205,26 +230,70 @@ class TaskPolicyNet(nn.Module):
             stack=stack,
             property_input=property_input,
         )
+        if property_input in ("encoded", "adapted"):
+            self.hparams["latent_dim"] = int(latent_dim)
         self.obs_norm = Normalizer(obs_dim, obs_mean, obs_std)
         self.goal_norm = Normalizer(goal_dim, goal_mean, goal_std)
-        in_dim = stack * obs_dim + (num_props if property_input == "privileged" else 0) + goal_dim
+        if property_input == "estimated":
+            self.estimator = mlp(stack * obs_dim, PROPERTY_MODULE_HIDDEN, num_props, out_gain=1.0)
+        elif property_input == "encoded":
+            self.encoder = mlp(num_props, PROPERTY_MODULE_HIDDEN, latent_dim, out_gain=1.0)
+        elif property_input == "adapted":
+            self.adaptation = mlp(stack * obs_dim, PROPERTY_MODULE_HIDDEN, latent_dim, out_gain=1.0)
+        prop_dim = {"none": 0, "privileged": num_props, "estimated": num_props}.get(
+            property_input, latent_dim
+        )
+        in_dim = stack * obs_dim + prop_dim + goal_dim
         self.actor = mlp(in_dim, TASK_HIDDEN, action_dim, out_gain=0.01)
         self.critic = mlp(in_dim, TASK_HIDDEN, 1, out_gain=1.0)
         self.log_std = nn.Parameter(torch.full((action_dim,), math.log(init_std)))
 
     @property
-    def privileged(self):
-        """Whether it reads the properties (the paper's task policy does)."""
-        return self.hparams.get("property_input", "privileged") == "privileged"
+    def property_input(self):
+        return self.hparams.get("property_input", "privileged")
 
-    def features(self, obs_stack, props, goal):
-        """(N, H, D), (N, P), (N, G) -> normalised flat input (N, S*D [+ P] + G), S = stack."""
+    @property
+    def privileged(self):
+        """Whether it reads the properties (the paper's task policy and RMA's phase 1 do)."""
+        return self.property_input in ("privileged", "encoded")
+
+    def _stacked(self, obs_stack):
+        """(N, H, D) -> the normalised newest `stack` states, flat (N, S*D)."""
         h, d = self.hparams["history"], self.hparams["obs_dim"]
         if obs_stack.shape[-2:] != (h, d):
             raise ValueError(f"obs_stack must be (N, {h}, {d}), got {tuple(obs_stack.shape)}")
-        parts = [self.obs_norm(obs_stack[:, : self.hparams.get("stack", h)]).flatten(1)]
-        if self.privileged:
+        return self.obs_norm(obs_stack[:, : self.hparams.get("stack", h)]).flatten(1)
+
+    def history_estimate(self, obs_stack):
+        """(N, H, D) -> the estimator's (N, P) or the adaptation module's (N, latent_dim) output,
+        with its graph (what their regression fits); a ValueError for the other variants."""
+        if self.property_input not in FROM_HISTORY:
+            raise ValueError(f"a {self.property_input!r} task policy computes nothing from the history")
+        return getattr(self, FROM_HISTORY[self.property_input])(self._stacked(obs_stack))
+
+    def encode(self, props):
+        """(N, P) normalised properties -> RMA's latent z (N, latent_dim) ("encoded" only)."""
+        return self.encoder(props)
+
+    def ppo_parameters(self):
+        """The parameters PPO trains: all but those of a module fitted by regression (FROM_HISTORY)."""
+        skip = FROM_HISTORY.get(self.property_input)
+        return [p for name, p in self.named_parameters() if skip is None or not name.startswith(skip + ".")]
+
+    def features(self, obs_stack, props, goal, *, critic=False):
+        """(N, H, D), (N, P), (N, G) -> normalised flat input (N, S*D [+ K] + G), S = stack, K
+        what it reads of the properties (PROPERTY_INPUTS; props is unused by "none", "estimated"
+        and "adapted"). critic: the critic's input (z detached in "encoded")."""
+        stacked = self._stacked(obs_stack)
+        parts = [stacked]
+        mode = self.property_input
+        if mode == "privileged":
             parts.append(props)
+        elif mode == "encoded":
+            z = self.encoder(props)
+            parts.append(z.detach() if critic else z)
+        elif mode in FROM_HISTORY:
+            parts.append(getattr(self, FROM_HISTORY[mode])(stacked).detach())
         if self.hparams["goal_dim"]:
             parts.append(self.goal_norm(goal))
         return torch.cat(parts, dim=-1)
@@ -242,6 +311,8 @@ class TaskPolicyNet(nn.Module):
         """-> action mean (N, A), std (N, A), value (N,) in one pass (PPO's adaptive-KL needs mean/std)."""
         x = self.features(obs_stack, props, goal)
         mean = self.actor(x)
+        if self.property_input == "encoded":  # the critic's input differs (z detached)
+            x = self.features(obs_stack, props, goal, critic=True)
         return mean, self.log_std.exp().expand_as(mean), self.critic(x).squeeze(-1)
 
     def evaluate(self, obs_stack, props, goal, actions, freeze_actor=False):
@@ -252,7 +323,18 @@ class TaskPolicyNet(nn.Module):
 
     def value(self, obs_stack, props, goal):
         """-> value (N,)."""
-        return self.critic(self.features(obs_stack, props, goal)).squeeze(-1)
+        return self.critic(self.features(obs_stack, props, goal, critic=True)).squeeze(-1)
+
+    def adapted(self):
+        """RMA's deployed policy from an "encoded" one: a new "adapted" TaskPolicyNet with this
+        one's actor, critic, action std and normalisers, and a fresh adaptation module (drawn
+        from torch's global RNG) in place of the encoder."""
+        if self.property_input != "encoded":
+            raise ValueError(f"only an 'encoded' task policy has an adapted one, not {self.property_input!r}")
+        net = TaskPolicyNet(**{**self.hparams, "property_input": "adapted"})
+        shared = {k: v for k, v in self.state_dict().items() if not k.startswith("encoder.")}
+        net.load_state_dict({**net.state_dict(), **shared})  # strict: every other key is the same
+        return net.train(self.training)
 
 
 # -- recurrent exploration policy --------------------------------------------------------------
@@ -353,3 +435,66 @@ class ExplorationPolicyNet(nn.Module):
         """obs (N, D) -> value (N,) without advancing the state (bootstrap at rollout end)."""
         value, _ = self.critic.step(self.obs_norm(obs), hidden[2:])
         return value.squeeze(-1)
+
+
+class RecurrentTaskPolicyNet(ExplorationPolicyNet):
+    """DR+LSTM's task policy (drake_pns.baselines ``dr_lstm``; Peng et al. 2018 with PPO): the
+    explorer's LSTM actor and separate LSTM critic, reading per step x = ``inputs(obs, goal)``
+    (N, D + G), the newest observation and the goal, normalised as TaskPolicyNet normalises
+    them; no property input. Every method of ExplorationPolicyNet takes x for its obs, and the
+    hidden state is passed the same way."""
+
+    recurrent = True
+    privileged = False
+    property_input = "none"
+
+    def __init__(
+        self,
+        *,
+        obs_dim,
+        num_props,
+        action_dim=2,
+        goal_dim=2,
+        obs_mean=None,
+        obs_std=None,
+        goal_mean=None,
+        goal_std=None,
+        init_std=1.0,
+        lstm_size=EXPLORATION_LSTM,
+        hidden=EXPLORATION_HIDDEN,
+    ):
+        def joined(obs_part, goal_part, fill):
+            parts = [torch.full((obs_dim,), fill) if obs_part is None else torch.as_tensor(obs_part).float()]
+            parts.append(
+                torch.full((goal_dim,), fill) if goal_part is None else torch.as_tensor(goal_part).float()
+            )
+            return torch.cat(parts)
+
+        super().__init__(
+            obs_dim=obs_dim + goal_dim,
+            action_dim=action_dim,
+            obs_mean=joined(obs_mean, goal_mean, 0.0),
+            obs_std=joined(obs_std, goal_std, 1.0),
+            init_std=init_std,
+            lstm_size=lstm_size,
+            hidden=hidden,
+        )
+        self.hparams = dict(
+            obs_dim=obs_dim,
+            num_props=num_props,
+            action_dim=action_dim,
+            goal_dim=goal_dim,
+            init_std=init_std,
+            lstm_size=lstm_size,
+            hidden=list(hidden),
+            recurrent=True,
+        )
+
+    @staticmethod
+    def inputs(obs, goal):
+        """obs (..., D), goal (..., G) -> the policy's input x (..., D + G) (unnormalised)."""
+        return torch.cat([obs, goal], dim=-1)
+
+    def ppo_parameters(self):
+        """Every parameter (as TaskPolicyNet.ppo_parameters: PPO trains them all)."""
+        return list(self.parameters())

@@ -14,6 +14,17 @@ PPO update the actor is fitted by behaviour cloning to a privileged strike exper
 evaluation is the first candidate for `best.pt`, and the run's `warm_start/` folder holds the
 calibration (`slide_model.json`) and the warm start's report (`report.json`).
 
+Property inputs (TaskPolicyConfig.property_input; the baselines' variants, drake_pns.baselines):
+a policy with its own estimator ("estimated") has it fitted by regression on the true
+normalised properties of every update's rollout, after the PPO update (which it takes no part
+in: the actor reads its estimate detached), and in the warm start on the demonstrations before
+the actor is cloned, so the cloned actor reads the estimate it will act on. RMA's phase 1
+("encoded") trains its encoder with the actor. A recurrent policy (TaskPolicyConfig.recurrent,
+DR+LSTM) carries its LSTM state through the rollouts (reset where an episode ends) and PPO
+takes minibatches of whole environment columns of the rollout, each from its state at the
+rollout start (as the exploration stage); its warm start clones the actor on the
+demonstrations as sequences (``clone_recurrent_actor``).
+
 CartPole (paper, appendix "Training setup": "default training settings") has no goal: its
 policy reads the last 5 of CartPoleEnv's 4-dim observations and the 4 normalised properties
 (goal_dim 0); `cartpole_task_policy_config()` holds its PPO settings.
@@ -30,8 +41,19 @@ import torch
 from drake_pns.bundle import make_task_policy
 from drake_pns.config import ConfigError, EnvConfig, PhysicsConfig, VecEnvConfig, dump_config
 from drake_pns.learning.checkpoints import load_checkpoint, save_checkpoint
-from drake_pns.learning.imitation import clone_task_actor
-from drake_pns.learning.networks import HISTORY_LENGTH, PROPERTY_INPUTS, ObservationHistory, TaskPolicyNet
+from drake_pns.learning.imitation import (
+    LEARNING_RATE,
+    clone_recurrent_actor,
+    clone_task_actor,
+    fit_history_module,
+)
+from drake_pns.learning.networks import (
+    HISTORY_LENGTH,
+    PROPERTY_INPUTS,
+    ObservationHistory,
+    TaskPolicyNet,
+    reset_where,
+)
 from drake_pns.learning.ppo import PPOConfig, ppo_update
 from drake_pns.learning.rollout import RolloutBuffer, normalized_properties, sample_action
 from drake_pns.properties import property_set
@@ -106,15 +128,25 @@ class TaskPolicyConfig:
     a warm start the critic starts untrained, and its noise would otherwise move the cloned
     actor."""
     property_input: str = "privileged"
-    """"privileged": the paper's task policy reads phi*; "none": it reads no property (the
-    domain-randomisation baselines `dr` / `dr_stack`, drake_pns.baselines)."""
+    """"privileged": the paper's task policy reads phi*; the baselines' (drake_pns.baselines):
+    "none", it reads no property (`dr` / `dr_stack`); "estimated", its own estimator's estimate
+    from the stacked states (`dr_stack_est`); "encoded", a latent of phi* (`rma`'s phase 1).
+    Not "adapted" (RMA's deployed policy: its adaptation module is fitted, not trained by PPO)."""
     stack: int = 5
     """How many of the newest states the policy reads (the paper's 5; `dr` reads 1)."""
+    recurrent: bool = False
+    """An LSTM policy on the newest observation and the goal (RecurrentTaskPolicyNet; the DR+LSTM
+    baseline `dr_lstm`) in place of the stacked states: property_input "none", stack unused."""
 
     def __post_init__(self):
-        if self.property_input not in PROPERTY_INPUTS:
+        trainable = [p for p in PROPERTY_INPUTS if p != "adapted"]
+        if self.property_input not in trainable:
             raise ConfigError(
-                f"TaskPolicyConfig.property_input: {self.property_input!r}; one of {', '.join(PROPERTY_INPUTS)}"
+                f"TaskPolicyConfig.property_input: {self.property_input!r}; one of {', '.join(trainable)}"
+            )
+        if self.recurrent and self.property_input != "none":
+            raise ConfigError(
+                f"TaskPolicyConfig.recurrent: a recurrent policy reads no property, not {self.property_input!r}"
             )
         if not 1 <= self.stack <= HISTORY_LENGTH:
             raise ConfigError(f"TaskPolicyConfig.stack must be in [1, {HISTORY_LENGTH}], got {self.stack}")
@@ -169,13 +201,30 @@ class _Run:
     policy: TaskPolicyNet
     optimizer: torch.optim.Optimizer
     state: _State = field(default_factory=_State)
+    estimator_optimizer: torch.optim.Optimizer | None = None
+    """The policy's own estimator's ("estimated" only)."""
+
+    @classmethod
+    def build(cls, config, run_dir, policy):
+        """PPO's Adam over the policy's PPO parameters, and the estimator's own Adam if it has one."""
+        run = cls(
+            config, run_dir, policy, torch.optim.Adam(policy.ppo_parameters(), lr=config.ppo.learning_rate)
+        )
+        if policy.property_input == "estimated":
+            run.estimator_optimizer = torch.optim.Adam(policy.estimator.parameters(), lr=LEARNING_RATE)
+        return run
+
+    def optimizers(self):
+        """{state_dict key: optimizer} of every optimizer the run holds."""
+        opts = {"optimizer": self.optimizer, "estimator_optimizer": self.estimator_optimizer}
+        return {k: v for k, v in opts.items() if v is not None}
 
     @property
     def pset(self):
         return property_set(self.config.vec.env.task)
 
     def save(self, name):
-        """The policy, optimizer, config and state as run_dir/name (written atomically)."""
+        """The policy, its optimizers, config and state as run_dir/name (written atomically)."""
         cfg = {"train": asdict(self.config), "policy": self.policy.hparams, "state": asdict(self.state)}
         save_checkpoint(
             self.run_dir / name,
@@ -183,15 +232,19 @@ class _Run:
             task=self.config.vec.env.task,
             property_names=list(self.pset.names),
             config=cfg,
-            state_dict={"policy": self.policy.state_dict(), "optimizer": self.optimizer.state_dict()},
+            state_dict={
+                "policy": self.policy.state_dict(),
+                **{k: opt.state_dict() for k, opt in self.optimizers().items()},
+            },
         )
 
     def resume(self, log):
-        """Load the policy, optimizer and state from run_dir/last.pt."""
+        """Load the policy, its optimizers and state from run_dir/last.pt."""
         path = self.run_dir / "last.pt"
         ckpt = load_checkpoint(path, "task_policy", self.config.vec.env.task, self.pset.names)
         self.policy.load_state_dict(ckpt["state_dict"]["policy"])
-        self.optimizer.load_state_dict(ckpt["state_dict"]["optimizer"])
+        for key, opt in self.optimizers().items():
+            opt.load_state_dict(ckpt["state_dict"][key])
         self.state = _State(**ckpt["config"]["state"])
         log(f"resumed from {path} at update {self.state.update}, {self.state.env_steps} env steps")
 
@@ -199,25 +252,49 @@ class _Run:
 @dataclass
 class _Carry:
     """The policy's inputs carried from step to step and across updates: the observation
-    history, its stack (N, H, D), the normalised properties (N, P) and the goal (N, G)."""
+    history, its stack (N, H, D), the newest observation (N, D), the normalised properties
+    (N, P), the goal (N, G) and a recurrent policy's hidden state (else None)."""
 
     pset: object
     history: ObservationHistory
     stack: torch.Tensor = None
+    obs: torch.Tensor = None
     props: torch.Tensor = None
     goal: torch.Tensor = None
+    hidden: tuple = None
+    _next_hidden: tuple = None
 
     @classmethod
-    def start(cls, env, pset):
+    def start(cls, env, pset, policy):
         obs, extras = env.reset()
-        carry = cls(pset, ObservationHistory(env.num_envs, env.num_obs))
+        carry = cls(pset, ObservationHistory(env.num_envs, env.num_obs), obs=obs)
         carry.stack = carry.history.reset(obs)
         carry.read(extras)
+        if policy.recurrent:
+            carry.hidden = policy.initial_hidden(env.num_envs)
         return carry
 
+    def step(self, policy):
+        """The policy's mean, std and value on the carried inputs, and those inputs under the
+        names PPO re-evaluates them by (a recurrent policy's: its input x; its memory advances
+        when the step is taken, ``advance``)."""
+        if policy.recurrent:
+            x = policy.inputs(self.obs, self.goal)
+            mean, std, value, self._next_hidden = policy.step(x, self.hidden)
+            return mean, std, value, {"obs": x}
+        mean, std, value = policy(self.stack, self.props, self.goal)
+        return mean, std, value, {"stack": self.stack, "props": self.props, "goal": self.goal}
+
+    def value(self, policy):
+        if policy.recurrent:
+            return policy.value(policy.inputs(self.obs, self.goal), self.hidden)
+        return policy.value(self.stack, self.props, self.goal)
+
     def advance(self, obs, dones, extras):
-        self.stack = self.history.push(obs, dones)
+        self.stack, self.obs = self.history.push(obs, dones), obs
         self.read(extras)
+        if self._next_hidden is not None:  # the memory after the step, zeroed where an episode ended
+            self.hidden, self._next_hidden = tuple(reset_where(h, dones, 1) for h in self._next_hidden), None
 
     def read(self, extras):
         self.props, self.goal = normalized_properties(self.pset, extras["properties"]), extras["goal"].float()
@@ -231,10 +308,13 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
     run_dir = prepare_run_dir(run_dir, "last.pt", resume)
     dump_config(config, run_dir / "config.yaml")
     torch.manual_seed(config.vec.seed)
-    policy = make_task_policy(
-        config.vec.env.task, config.init_std, stack=config.stack, property_input=config.property_input
+    variant = (
+        {"property_input": "none", "recurrent": True}
+        if config.recurrent
+        else {"stack": config.stack, "property_input": config.property_input}
     )
-    run = _Run(config, run_dir, policy, torch.optim.Adam(policy.parameters(), lr=config.ppo.learning_rate))
+    policy = make_task_policy(config.vec.env.task, config.init_std, **variant)
+    run = _Run.build(config, run_dir, policy)
     if resume and (run_dir / "last.pt").is_file():
         run.resume(log)
     # A resumed run continues with fresh episodes drawn from a seed derived from the update.
@@ -285,7 +365,7 @@ def _warm_start(run, num_workers, log):
     state = run.state
     t_warm = time.perf_counter()
     state.warm_start, state.warm_start_env_steps = warm_start_from_expert(
-        run.policy, run.config, run.run_dir, log=log
+        run.policy, run.config, run.run_dir, log=log, estimator_optimizer=run.estimator_optimizer
     )
     result, better = _held_out(run, num_workers)
     state.warm_start["held_out_success_rate"] = result["success_rate"]
@@ -298,12 +378,13 @@ def _warm_start(run, num_workers, log):
 def _train_ppo(env, run, logger, progress, log, num_workers):
     """PPO updates until total_env_steps: rollout, update, log, evaluate, checkpoint."""
     config, state = run.config, run.state
-    carry = _Carry.start(env, run.pset)
+    carry = _Carry.start(env, run.pset, run.policy)
     window = []  # (successes, episodes) of the last success_window updates
     start = time.perf_counter() - state.wall_s
     while state.env_steps < config.total_env_steps:
+        h0 = carry.hidden  # a recurrent policy's memory before the rollout (None otherwise)
         rollout, (successes, episodes) = _rollout(env, run, carry)
-        stats = _ppo_step(run, rollout)
+        stats = _ppo_step(run, rollout, h0)
         state.update += 1
         state.env_steps += config.rollout_steps * env.num_envs
         state.wall_s = time.perf_counter() - start
@@ -333,9 +414,9 @@ def _rollout(env, run, carry):
     successes = episodes = 0
     for _ in range(config.rollout_steps):
         with torch.no_grad():
-            mean, std, value = policy(carry.stack, carry.props, carry.goal)
+            mean, std, value, inputs = carry.step(policy)
             action, log_prob = sample_action(mean, std)
-        buffer.add(stack=carry.stack, props=carry.props, goal=carry.goal, actions=action)
+        buffer.add(**inputs, actions=action)
         buffer.add(log_prob=log_prob, values=value, mean=mean, std=std.expand_as(mean))
         obs, rewards, dones, extras = env.step(action)
         buffer.add(rewards=rewards * config.reward_scale, dones=dones, time_outs=extras["time_outs"])
@@ -343,24 +424,50 @@ def _rollout(env, run, carry):
         successes += int((extras["success"] & dones).sum())
         carry.advance(obs, dones, extras)
     with torch.no_grad():
-        last_value = policy.value(carry.stack, carry.props, carry.goal)
+        last_value = carry.value(policy)
     return buffer.finish(last_value, config.ppo.gamma, config.ppo.lam), (successes, episodes)
 
 
-def _ppo_step(run, rollout):
+def _ppo_step(run, rollout, h0=None):
     """One PPO update over the rollout's T x N samples (the actor frozen during the first
-    critic_warmup_updates) -> its statistics."""
+    critic_warmup_updates), then the policy's own estimator's regression on the same samples
+    (ppo.num_epochs passes in minibatches of ppo.minibatch_size) -> their statistics (the
+    estimator's MSE before and after: estimator_mse_before, estimator_mse). A recurrent
+    policy's minibatches are ppo.minibatch_size // rollout_steps whole environment columns,
+    each from its memory h0 at the rollout start."""
     policy, config, state = run.policy, run.config, run.state
-    batch = rollout.samples()
     freeze_actor = state.update < config.critic_warmup_updates
+    ppo = config.ppo
+    if policy.recurrent:
+        batch, data = rollout.columns(), rollout.data
+        ppo = replace(ppo, minibatch_size=max(1, ppo.minibatch_size // config.rollout_steps))
 
-    def evaluate(idx):
-        inputs = (batch[k][idx] for k in ("stack", "props", "goal", "actions"))
-        return policy.evaluate(*inputs, freeze_actor=freeze_actor)
+        def evaluate(idx):
+            hidden = tuple(h[:, idx] for h in h0)
+            inputs = (data[k][:, idx] for k in ("obs", "dones", "actions"))
+            terms = policy.evaluate(*inputs, hidden, freeze_actor=freeze_actor)
+            return tuple(t.transpose(0, 1) for t in terms)  # env-major, as the batch
+    else:
+        batch = rollout.samples()
 
-    params = list(policy.parameters())
+        def evaluate(idx):
+            inputs = (batch[k][idx] for k in ("stack", "props", "goal", "actions"))
+            return policy.evaluate(*inputs, freeze_actor=freeze_actor)
+
+    params = policy.ppo_parameters()
     progress = state.env_steps / config.total_env_steps
-    return ppo_update(evaluate, params, run.optimizer, batch, config.ppo, progress=progress)
+    stats = ppo_update(evaluate, params, run.optimizer, batch, ppo, progress=progress)
+    if run.estimator_optimizer is not None:
+        before, after = fit_history_module(
+            policy,
+            batch["stack"],
+            batch["props"],
+            run.estimator_optimizer,
+            config.ppo.num_epochs,
+            config.ppo.minibatch_size,
+        )
+        stats |= {"estimator_mse_before": before, "estimator_mse": after}
+    return stats
 
 
 def _evaluate_and_checkpoint(run, logger, log, num_workers):
@@ -399,12 +506,15 @@ def _held_out(run, num_workers):
     return result, better
 
 
-def warm_start_from_expert(policy, config, run_dir, *, log=print):
+def warm_start_from_expert(policy, config, run_dir, *, log=print, estimator_optimizer=None):
     """The expert warm start (TaskPolicyConfig.warm_start_steps): calibrate the expert's slide
     model (saved as warm_start/slide_model.json), run it with action noise in the training
     environments, fit the actor's mean to its clean actions (MSE), and set the action std to
-    warm_start_init_std. Returns (report, env steps used); the demonstrations are seeded from
-    config.vec.seed. The critic is left to PPO's critic-only updates."""
+    warm_start_init_std. A policy with its own estimator ("estimated") first has it fitted to
+    the demonstrations' true properties (warm_start_epochs passes, with `estimator_optimizer`),
+    so the actor is cloned on the estimate it will act on. Returns (report, env steps used); the
+    demonstrations are seeded from config.vec.seed. The critic is left to PPO's critic-only
+    updates."""
     from drake_pns.io import write_json_atomic
 
     task = config.vec.env.task
@@ -413,14 +523,14 @@ def warm_start_from_expert(policy, config, run_dir, *, log=print):
             f"TaskPolicyConfig.warm_start_steps: the expert warm start exists for striking only, not {task!r}"
         )
     t0 = time.perf_counter()
-    model, calib = _calibrate_expert(config, log)
+    model, calib = calibrate_expert(config, log)
     out = run_dir / "warm_start"
     out.mkdir(exist_ok=True)
     write_json_atomic(out / "slide_model.json", calib)
     gen = torch.Generator().manual_seed(config.vec.seed + 31)
     data, demo = _expert_demonstrations(config, model, gen)
     demo_s = time.perf_counter() - t0
-    mse, held_out = clone_task_actor(policy, data, config.warm_start_epochs, config.ppo.minibatch_size, gen)
+    mse, held_out, fitted = _fit_to_demonstrations(policy, config, data, gen, estimator_optimizer, log)
     with torch.no_grad():
         policy.log_std.fill_(math.log(config.warm_start_init_std))
     calib_steps = int(sum(r["env_steps"] for r in calib["rounds"]))
@@ -432,6 +542,7 @@ def warm_start_from_expert(policy, config, run_dir, *, log=print):
         "action_noise": config.warm_start_action_noise,
         "bc_train_mse": mse,
         "bc_held_out_mse": held_out,
+        **fitted,
         "calibration_and_demonstration_s": round(demo_s, 1),
         "wall_s": round(time.perf_counter() - t0, 1),
     }
@@ -444,7 +555,46 @@ def warm_start_from_expert(policy, config, run_dir, *, log=print):
     return report, calib_steps + demo["env_steps"]
 
 
-def _calibrate_expert(config, log):
+def _fit_to_demonstrations(policy, config, data, generator, estimator_optimizer, log):
+    """The warm start's fits (warm_start_epochs passes in minibatches of ppo.minibatch_size
+    samples): a policy's own estimator to the true properties, then the actor's mean to the
+    expert's actions (a recurrent actor's on sequences, chunks of rollout_steps). Returns
+    (train MSE, held-out MSE, {estimator_mse_before, estimator_mse} or {})."""
+    epochs, minibatch = config.warm_start_epochs, config.ppo.minibatch_size
+    fitted = {}
+    if policy.property_input == "estimated":
+        optimizer = estimator_optimizer or torch.optim.Adam(policy.estimator.parameters(), lr=LEARNING_RATE)
+        before, after = fit_history_module(
+            policy, data["stack"], data["props"], optimizer, epochs, minibatch, generator
+        )
+        fitted = {"estimator_mse_before": before, "estimator_mse": after}
+        log(f"warm start: the policy's estimator on the demonstrations, MSE {before:.4f} -> {after:.4f}")
+    if policy.recurrent:
+        sequences = _as_sequences(policy, data, config.vec.num_envs)
+        mse, held_out = clone_recurrent_actor(
+            policy, sequences, epochs, minibatch, config.rollout_steps, generator
+        )
+    else:
+        mse, held_out = clone_task_actor(policy, data, epochs, minibatch, generator)
+    return mse, held_out, fitted
+
+
+def _as_sequences(policy, data, num_envs):
+    """The demonstrations (step-major samples of num_envs environments) as a recurrent policy's
+    sequences: obs (T, N, D + G) (its inputs: the newest observation and the goal), dones,
+    actions."""
+
+    def seq(v):
+        return v.reshape(-1, num_envs, *v.shape[1:])
+
+    return {
+        "obs": policy.inputs(seq(data["stack"][:, 0]), seq(data["goal"])),
+        "dones": seq(data["dones"]),
+        "actions": seq(data["actions"]),
+    }
+
+
+def calibrate_expert(config, log=print):
     """The expert's slide model from two rounds of warm_start_calibration_episodes strikes in
     the training environment (speeds scaled over [0.5, 1.4], then [0.85, 1.15] of the model's)
     -> (model, calibration record)."""
@@ -462,8 +612,8 @@ def _calibrate_expert(config, log):
 def _expert_demonstrations(config, model, generator):
     """The expert in every training environment for warm_start_steps env steps (rounded up to
     whole steps), its executed actions perturbed by warm_start_action_noise (from `generator`).
-    Returns ({stack, props, goal, actions: the clean labels}, each (S, ...), and
-    {env_steps, episodes, successes})."""
+    Returns ({stack, props, goal, actions: the clean labels, dones}, each (S, ...) step-major,
+    and {env_steps, episodes, successes})."""
     from drake_pns.envs.expert import StrikeExpert
     from drake_pns.envs.vec_env import VecEnv
 
@@ -471,7 +621,7 @@ def _expert_demonstrations(config, model, generator):
     N = vec_cfg.num_envs
     steps = -(-config.warm_start_steps // N)
     expert = StrikeExpert(N, model)
-    data = {"stack": [], "props": [], "goal": [], "actions": []}
+    data = {"stack": [], "props": [], "goal": [], "actions": [], "dones": []}
     successes = episodes = 0
     pset = property_set(config.vec.env.task)
     with VecEnv(vec_cfg) as env:
@@ -488,6 +638,7 @@ def _expert_demonstrations(config, model, generator):
             data["actions"].append(label)
             noise = config.warm_start_action_noise * torch.randn(label.shape, generator=generator)
             obs, _, dones, extras = env.step(label + noise)
+            data["dones"].append(dones)
             episodes += int(dones.sum())
             successes += int((extras["success"] & dones).sum())
             expert.reset(dones.numpy())
@@ -512,7 +663,8 @@ def evaluate_task_policy(
     physics=PhysicsConfig(),
 ):
     """Success rate of the privileged task policy (ground-truth properties) over `episodes`
-    fresh episodes from `seed`, by the paper's criterion (no shaping bonus counted)."""
+    fresh episodes from `seed`, by the paper's criterion (no shaping bonus counted). A
+    recurrent policy's memory starts with each episode."""
     from drake_pns.envs.vec_env import VecEnv
 
     pset = property_set(task)
@@ -531,10 +683,18 @@ def evaluate_task_policy(
         obs, extras = env.reset()
         hist = ObservationHistory(cfg.num_envs, env.num_obs)
         stack = hist.reset(obs)
+        hidden = policy.initial_hidden(cfg.num_envs) if policy.recurrent else None
         while int(counted.clamp(max=per_env).sum()) < per_env * cfg.num_envs:
-            props = normalized_properties(pset, extras["properties"])
-            action, _ = policy.act(stack, props, extras["goal"].float(), deterministic=deterministic)
+            props, goal = normalized_properties(pset, extras["properties"]), extras["goal"].float()
+            if policy.recurrent:
+                action, _, _, hidden = policy.act(
+                    policy.inputs(obs, goal), hidden, deterministic=deterministic
+                )
+            else:
+                action, _ = policy.act(stack, props, goal, deterministic=deterministic)
             obs, _, dones, extras = env.step(action)
+            if policy.recurrent:
+                hidden = policy.reset_hidden(hidden, dones)
             take = dones & (counted < per_env)
             successes += int((extras["success"] & take).sum())
             counted += take.long()
