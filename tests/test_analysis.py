@@ -304,3 +304,20 @@ def test_plot_baselines_figure_and_table(tmp_path, script, capsys):
     assert "| rma | not run | - | - | - | 31.0 | - |" in table
     path.write_text(json.dumps({**results, "schema": "x"}))
     assert mod.main([str(path)]) == 2
+
+
+def test_strike_feasibility_counts_every_object_once(tmp_path, script, capsys):
+    mod = script("strike_feasibility")
+    from drake_pns.envs.expert import SlideModel
+
+    model = tmp_path / "slide_model.json"
+    model.write_text(json.dumps({"model": SlideModel().to_dict()}))
+    argv = ["--slide-model", str(model), "--objects", "2", "--scales", "1.0,1.3", "--json"]
+    assert mod.main(argv) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    a = out["all"]
+    assert out["scales"] == [1.0, 1.3] and a["objects"] == 2
+    assert 0.0 <= a["expert"] <= a["best_of_grid"] <= 1.0  # the grid contains scale 1
+    assert sum(b["objects"] for b in out["by_dynamic_friction"].values()) == 2
+    edge = ANALYSIS.parent / "models" / "checkpoints" / "edge_pushing" / "config.yaml"
+    assert mod.main(["--config", str(edge), "--slide-model", str(model)]) == 2
