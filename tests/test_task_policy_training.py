@@ -108,3 +108,28 @@ def test_eval_summary_names_the_update_best_pt_comes_from():
     only_warm.history.append({"update": 0, "env_steps": 0, "success_rate": 0.5})
     assert eval_summary(only_warm)["best_update"] == 0  # PPO never beat the warm start
     assert eval_summary(_State())["warm_start_eval_success"] is None
+
+
+def test_ppo_starts_from_an_earlier_runs_checkpoint(tmp_path):
+    """init_checkpoint: the policy starts as the checkpoint (best.pt at update 0 is its weights),
+    reported as the warm start; a checkpoint of another variant or no file is a ConfigError."""
+    import torch
+
+    from drake_pns.bundle import load_task_policy
+    from drake_pns.config import ConfigError
+
+    train_task_policy(tiny(64), tmp_path / "first", log=lambda m: None)
+    source = tmp_path / "first" / "best.pt"
+    # no PPO update: best.pt is the evaluated initial policy
+    cfg = replace(tiny(0), init_checkpoint=str(source), init_std=0.3)
+    out = train_task_policy(cfg, tmp_path / "second", log=lambda m: None)
+    a, b = load_task_policy(source, "striking"), load_task_policy(tmp_path / "second" / "best.pt", "striking")
+    assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+    assert out["warm_start"]["init_checkpoint"] == str(source) and out["best_update"] == 0
+    assert out["warm_start_eval_success"] == out["best_eval_success"]
+    with pytest.raises(ConfigError, match="holds a .* policy, the config trains"):
+        train_task_policy(replace(cfg, property_input="none"), tmp_path / "third", log=lambda m: None)
+    with pytest.raises(ConfigError, match="no checkpoint at"):
+        train_task_policy(replace(cfg, init_checkpoint=str(tmp_path / "absent.pt")), tmp_path / "fourth")
+    with pytest.raises(ConfigError, match="not both"):
+        replace(cfg, warm_start_steps=64)

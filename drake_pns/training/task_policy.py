@@ -134,6 +134,13 @@ class TaskPolicyConfig:
     Not "adapted" (RMA's deployed policy: its adaptation module is fitted, not trained by PPO)."""
     stack: int = 5
     """How many of the newest states the policy reads (the paper's 5; `dr` reads 1)."""
+    init_checkpoint: str = ""
+    """A task-policy checkpoint of an earlier run (same task and policy variant) whose actor,
+    critic, normalisers and action std PPO starts from instead of a fresh policy (ours: Edge
+    Pushing's policy of the planar scene, fine-tuned on the free box; docs/DESIGN.md). Its
+    held-out evaluation is the first candidate for best.pt and is reported as the warm start's
+    (warm_start_eval_success). Not with warm_start_steps. A relative path is from the working
+    directory."""
     recurrent: bool = False
     """An LSTM policy on the newest observation and the goal (RecurrentTaskPolicyNet; the DR+LSTM
     baseline `dr_lstm`) in place of the stacked states: property_input "none", stack unused."""
@@ -143,6 +150,11 @@ class TaskPolicyConfig:
         if self.property_input not in trainable:
             raise ConfigError(
                 f"TaskPolicyConfig.property_input: {self.property_input!r}; one of {', '.join(trainable)}"
+            )
+        if self.init_checkpoint and self.warm_start_steps:
+            raise ConfigError(
+                "TaskPolicyConfig.init_checkpoint and warm_start_steps: start from a checkpoint or "
+                "from the expert, not both"
             )
         if self.recurrent and self.property_input != "none":
             raise ConfigError(
@@ -321,6 +333,8 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
     vec_cfg = replace(config.vec, seed=config.vec.seed + 1_000_003 * run.state.update)
     if config.warm_start_steps and run.state.warm_start is None:
         _warm_start(run, vec_cfg.num_workers, log)
+    if config.init_checkpoint and run.state.warm_start is None:
+        _init_from_checkpoint(run, vec_cfg.num_workers, log)
     with (
         VecEnv(vec_cfg) as env,
         StageLog(run_dir, config.tensorboard, resume_update=run.state.update) as logger,
@@ -342,7 +356,7 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
 
 def eval_summary(state):
     """What the held-out evaluations say (training_report.json keys): warm_start_eval_success
-    (the expert warm start's held-out success, None without a warm start), best_eval_success,
+    (the expert warm start's or the init_checkpoint's held-out success, None without either), best_eval_success,
     best_update (the PPO update best.pt comes from: 0 = the warm start itself; None before any
     evaluation) and eval_curve ([update, env_steps, success_rate] per evaluation)."""
     best_update = None
@@ -371,6 +385,38 @@ def _warm_start(run, num_workers, log):
     state.warm_start["held_out_success_rate"] = result["success_rate"]
     log(f"warm start: held-out success {result['success_rate']:.3f}")
     state.wall_s += time.perf_counter() - t_warm
+    for name in ("best.pt", "last.pt") if better else ("last.pt",):
+        run.save(name)
+
+
+def _init_from_checkpoint(run, num_workers, log):
+    """TaskPolicyConfig.init_checkpoint: the policy's weights from that checkpoint (its variant
+    checked against the config's), its held-out evaluation, and last.pt and best.pt."""
+    from drake_pns.bundle import load_task_policy, weights_id
+
+    path = Path(run.config.init_checkpoint)
+    if not path.is_file():
+        raise ConfigError(f"TaskPolicyConfig.init_checkpoint: no checkpoint at {path}")
+    source = load_task_policy(path, run.config.vec.env.task)
+
+    def variant(hparams):
+        return {k: v for k, v in hparams.items() if k != "init_std"}
+
+    if variant(source.hparams) != variant(run.policy.hparams):
+        raise ConfigError(
+            f"TaskPolicyConfig.init_checkpoint: {path} holds a {variant(source.hparams)} policy, "
+            f"the config trains a {variant(run.policy.hparams)} one"
+        )
+    run.policy.load_state_dict(source.state_dict())
+    t0 = time.perf_counter()
+    result, better = _held_out(run, num_workers)
+    run.state.warm_start = {
+        "init_checkpoint": str(path),
+        "init_weights_id": weights_id(source),
+        "held_out_success_rate": result["success_rate"],
+    }
+    log(f"initial policy from {path}: held-out success {result['success_rate']:.3f}")
+    run.state.wall_s += time.perf_counter() - t0
     for name in ("best.pt", "last.pt") if better else ("last.pt",):
         run.save(name)
 

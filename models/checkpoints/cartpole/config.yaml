@@ -63,3 +63,5 @@ warm_start_init_std: 0.1
 critic_warmup_updates: 0
 property_input: privileged
 stack: 5
+init_checkpoint: ''
+recurrent: false

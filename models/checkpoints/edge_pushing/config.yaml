@@ -74,6 +74,8 @@ task_policy:
   critic_warmup_updates: 0
   property_input: privileged
   stack: 5
+  init_checkpoint: ''
+  recurrent: false
 sensitivity:
   levels:
   - 0.0

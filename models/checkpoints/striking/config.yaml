@@ -67,6 +67,8 @@ task_policy:
   critic_warmup_updates: 20
   property_input: privileged
   stack: 5
+  init_checkpoint: ''
+  recurrent: false
 sensitivity:
   levels:
   - 0.0
