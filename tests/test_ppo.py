@@ -87,3 +87,31 @@ def test_value_loss_clipped_or_plain():
             PPOConfig(minibatch_size=S, num_epochs=1, clip_value_loss=clip_value_loss),
         )
         assert stats["value"] == pytest.approx(expected)
+
+
+def test_a_critic_only_update_leaves_the_adaptive_rate_as_it_is():
+    # the actor frozen: the KL is 0, and the adaptive rule alone would raise the rate x 1.5 per
+    # epoch up to max_learning_rate, which the first update that moves the actor then uses
+    value = torch.nn.Parameter(torch.zeros(1))
+    S = 64
+    batch = {
+        "actions": torch.zeros(S, 1),
+        "log_prob": torch.zeros(S),
+        "values": torch.zeros(S),
+        "returns": torch.ones(S),
+        "advantages": torch.randn(S, generator=torch.Generator().manual_seed(0)),
+        "mean": torch.zeros(S, 1),
+        "std": torch.ones(S, 1),
+    }
+
+    def evaluate(idx):
+        n = len(idx)
+        v = value.expand(n)
+        return torch.zeros(n), torch.zeros(n), v, torch.zeros(n, 1), torch.ones(n, 1)
+
+    cfg = PPOConfig(learning_rate=3e-4, max_learning_rate=1e-3, minibatch_size=32, num_epochs=4)
+    for adapt, expected in ((False, 3e-4), (True, 1e-3)):
+        opt = torch.optim.Adam([value], lr=cfg.learning_rate)
+        stats = ppo_update(evaluate, [value], opt, batch, cfg, adapt_rate=adapt)
+        assert stats["learning_rate"] == pytest.approx(expected)
+        assert opt.param_groups[0]["lr"] == pytest.approx(expected)

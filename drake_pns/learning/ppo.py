@@ -81,14 +81,18 @@ def compute_gae(rewards, values, dones, time_outs, last_values, gamma, lam):
     return advantages, advantages + values
 
 
-def ppo_update(evaluate, parameters, optimizer, batch, config: PPOConfig, generator=None, progress=None):
+def ppo_update(
+    evaluate, parameters, optimizer, batch, config: PPOConfig, generator=None, progress=None, adapt_rate=True
+):
     """One PPO update over a flattened rollout.
 
     evaluate(indices) -> (log_prob (B,), entropy (B,), value (B,), mean (B, A), std (B, A)) for the
     samples at `indices` (the caller holds the inputs). batch: dict with 'actions', 'log_prob',
     'values', 'returns', 'advantages', 'mean', 'std' over S samples. Returns mean statistics and
     the (possibly adapted) learning rate. progress: fraction of the run done, for the 'linear'
-    schedule (which sets the rate before the update).
+    schedule (which sets the rate before the update). adapt_rate=False leaves the adaptive
+    schedule's rate as it is: for a critic-only update (the actor frozen) the KL is 0, and the
+    rule would raise the rate to max_learning_rate for the first update that moves the actor.
     """
     S = batch["advantages"].shape[0]
     adv = batch["advantages"]
@@ -129,7 +133,7 @@ def ppo_update(evaluate, parameters, optimizer, batch, config: PPOConfig, genera
             epoch_kl += kl.item()
             epoch_steps += 1
             updates += 1
-        if config.schedule == "adaptive" and config.desired_kl > 0:
+        if config.schedule == "adaptive" and config.desired_kl > 0 and adapt_rate:
             epoch_kl /= max(epoch_steps, 1)
             if epoch_kl > 2.0 * config.desired_kl:
                 lr = max(config.min_learning_rate, lr / 1.5)

@@ -451,7 +451,14 @@ def _ppo_step(run, rollout, h0):
         terms = policy.evaluate(*inputs, hidden, freeze_actor=freeze_actor)
         return tuple(t.transpose(0, 1) for t in terms)  # env-major, as the batch
 
-    return ppo_update(evaluate, list(policy.parameters()), run.opt_pi, rollout.columns(), run.config.ppo)
+    return ppo_update(
+        evaluate,
+        list(policy.parameters()),
+        run.opt_pi,
+        rollout.columns(),
+        run.config.ppo,
+        adapt_rate=not freeze_actor,
+    )
 
 
 def _replay_probes(run, probe_chunks):

@@ -502,7 +502,9 @@ def _ppo_step(run, rollout, h0=None):
 
     params = policy.ppo_parameters()
     progress = state.env_steps / config.total_env_steps
-    stats = ppo_update(evaluate, params, run.optimizer, batch, ppo, progress=progress)
+    stats = ppo_update(
+        evaluate, params, run.optimizer, batch, ppo, progress=progress, adapt_rate=not freeze_actor
+    )
     if run.estimator_optimizer is not None:
         before, after = fit_history_module(
             policy,
