@@ -47,15 +47,8 @@ def clone_task_actor(policy, data, epochs, minibatch, generator):
 
     train = float("nan")
     for _ in range(epochs):
-        total, count = 0.0, 0
-        for idx in torch.randperm(split, generator=generator).split(minibatch):
-            loss = loss_of(idx)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            total, count = total + loss.item(), count + 1
+        train = _fit_pass(loss_of, torch.randperm(split, generator=generator).split(minibatch), opt)
         sched.step()
-        train = total / max(count, 1)
     with torch.no_grad():
         held_out = loss_of(torch.arange(split, S)).item() if S > split else float("nan")
     return train, held_out
@@ -120,15 +113,9 @@ def clone_recurrent_actor(policy, data, epochs, minibatch, chunk, generator):
     train = float("nan")
     for _ in range(epochs):
         hc = memory()
-        total, count = 0.0, 0
-        for part in torch.randperm(len(train_idx), generator=generator).split(max(1, minibatch // chunk)):
-            loss = loss_of(train_idx[part], hc)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            total, count = total + loss.item(), count + 1
+        parts = torch.randperm(len(train_idx), generator=generator).split(max(1, minibatch // chunk))
+        train = _fit_pass(lambda part, hc=hc: loss_of(train_idx[part], hc), parts, opt)
         sched.step()
-        train = total / max(count, 1)
     with torch.no_grad():
         held_out = loss_of(held_idx, memory()).item() if len(held_idx) else float("nan")
     return train, held_out
@@ -149,9 +136,18 @@ def fit_history_module(policy, stack, targets, optimizer, epochs, minibatch, gen
 
     before = mse()
     for _ in range(epochs):
-        for idx in torch.randperm(len(targets), generator=generator).split(minibatch):
-            loss = loss_of(idx)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
+        _fit_pass(loss_of, torch.randperm(len(targets), generator=generator).split(minibatch), optimizer)
     return before, mse()
+
+
+def _fit_pass(loss_of, batches, optimizer):
+    """One pass of the fits here: a gradient step on loss_of(b) for each index batch b ->
+    the mean of those losses (0 for no batch)."""
+    total, count = 0.0, 0
+    for idx in batches:
+        loss = loss_of(idx)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        total, count = total + loss.item(), count + 1
+    return total / max(count, 1)

@@ -376,17 +376,11 @@ def eval_summary(state):
 
 def _warm_start(run, num_workers, log):
     """The expert warm start, its held-out evaluation, and last.pt (and best.pt if it is the best)."""
-    state = run.state
     t_warm = time.perf_counter()
-    state.warm_start, state.warm_start_env_steps = warm_start_from_expert(
+    report, run.state.warm_start_env_steps = warm_start_from_expert(
         run.policy, run.config, run.run_dir, log=log, estimator_optimizer=run.estimator_optimizer
     )
-    result, better = _held_out(run, num_workers)
-    state.warm_start["held_out_success_rate"] = result["success_rate"]
-    log(f"warm start: held-out success {result['success_rate']:.3f}")
-    state.wall_s += time.perf_counter() - t_warm
-    for name in ("best.pt", "last.pt") if better else ("last.pt",):
-        run.save(name)
+    _evaluate_start(run, num_workers, report, t_warm, log, "warm start")
 
 
 def _init_from_checkpoint(run, num_workers, log):
@@ -408,15 +402,19 @@ def _init_from_checkpoint(run, num_workers, log):
             f"the config trains a {variant(run.policy.hparams)} one"
         )
     run.policy.load_state_dict(source.state_dict())
-    t0 = time.perf_counter()
+    report = {"init_checkpoint": str(path), "init_weights_id": weights_id(source)}
+    _evaluate_start(run, num_workers, report, time.perf_counter(), log, f"initial policy from {path}")
+
+
+def _evaluate_start(run, num_workers, report, started, log, what):
+    """The policy PPO starts from (the warm start's or the init_checkpoint's): its held-out
+    evaluation, recorded as state.warm_start (`report` plus held_out_success_rate), the time
+    since `started` [perf_counter s] added to the stage's, and last.pt (and best.pt if it is
+    the best)."""
     result, better = _held_out(run, num_workers)
-    run.state.warm_start = {
-        "init_checkpoint": str(path),
-        "init_weights_id": weights_id(source),
-        "held_out_success_rate": result["success_rate"],
-    }
-    log(f"initial policy from {path}: held-out success {result['success_rate']:.3f}")
-    run.state.wall_s += time.perf_counter() - t0
+    run.state.warm_start = {**report, "held_out_success_rate": result["success_rate"]}
+    log(f"{what}: held-out success {result['success_rate']:.3f}")
+    run.state.wall_s += time.perf_counter() - started
     for name in ("best.pt", "last.pt") if better else ("last.pt",):
         run.save(name)
 
