@@ -71,6 +71,7 @@ and exploration_time_s_mean where the method explores (else null), episodes (per
 env_steps (per seed, mean), wall_s (training plus evaluation, all seeds).
 """
 
+import hashlib
 import json
 import math
 import shutil
@@ -188,6 +189,53 @@ class BaselinesConfig:
 
 
 # -- the reference run ---------------------------------------------------------------------------
+def is_bundle(folder):
+    """Whether `folder` is a deploy bundle (bundle.json, as models/checkpoints/<task>/) rather
+    than a pipeline run folder (config.yaml, training_report.json, deploy/, stage folders)."""
+    folder = Path(folder)
+    return (folder / "bundle.json").exists() and not (folder / "deploy").exists()
+
+
+def reference_from_bundle(bundle_dir, dest):
+    """Lays a shipped bundle (models/checkpoints/<task>/: the deploy files plus config.yaml,
+    training_report.json and sensitivity.png of the run that made it) out in `dest` as the
+    pipeline run folder the methods read: deploy/ (the bundle), task_policy/best.pt (its task
+    policy, the run's best.pt), sensitivity/ (its analysis), config.yaml, training_report.json.
+    A missing file is a ConfigError naming it. Returns `dest`."""
+    from drake_pns.bundle import FILES
+
+    bundle_dir, dest = Path(bundle_dir), Path(dest)
+    need = [*FILES.values(), "config.yaml", "training_report.json", "sensitivity.png"]
+    missing = [n for n in need if not (bundle_dir / n).exists()]
+    if missing:
+        raise ConfigError(f"{bundle_dir}: a bundle without {', '.join(missing)} cannot be the reference run")
+    (dest / "deploy").mkdir(parents=True, exist_ok=True)
+    for f in bundle_dir.iterdir():
+        if f.is_file() and f.name != "results.json":
+            shutil.copyfile(f, dest / "deploy" / f.name)
+    for n in ("config.yaml", "training_report.json"):
+        shutil.copyfile(bundle_dir / n, dest / n)
+    (dest / "task_policy").mkdir(exist_ok=True)
+    shutil.copyfile(bundle_dir / FILES["task_policy"], dest / "task_policy" / "best.pt")
+    (dest / "sensitivity").mkdir(exist_ok=True)
+    for n in ("sensitivity.json", "sensitivity.png"):
+        shutil.copyfile(bundle_dir / n, dest / "sensitivity" / n)
+    return dest
+
+
+def reference_id(run_dir):
+    """Short hash of the reference run's deployed files (its deploy/ bundle: task policy,
+    explorer, estimator, thresholds, sensitivity): the same checkpoints give the same id
+    wherever the run folder lies, so results.json entries made from a run folder and from the
+    bundle shipped from it are kept together."""
+    from drake_pns.bundle import FILES
+
+    h = hashlib.sha256()
+    for name in FILES.values():
+        h.update((Path(run_dir) / "deploy" / name).read_bytes())
+    return h.hexdigest()[:16]
+
+
 def reference_run(run_dir, task):
     """(PipelineConfig, training report dict) of a finished pipeline run; a clear error if it
     is not one."""
@@ -663,12 +711,19 @@ def run_baselines(config: BaselinesConfig, results_path, *, log=print):
     """Every method of `config` in turn; results_path (JSON) is rewritten after each one, and a
     method already in it for the same episodes, seed and seeds is kept (an interrupted call
     resumes). Returns the results dict."""
+    reference = str(config.run_dir)
+    if is_bundle(config.run_dir):  # a shipped bundle: laid out as a run folder beside the methods' runs
+        out = config.out_dir or str(Path("runs") / f"{config.task}_baselines")
+        ref_dir = reference_from_bundle(config.run_dir, Path(out) / "reference")
+        log(f"reference: the bundle {config.run_dir}, laid out as a run in {ref_dir}")
+        config = replace(config, run_dir=str(ref_dir), out_dir=out)
     ref_config, ref_report = reference_run(config.run_dir, config.task)
     results_path = Path(results_path)
     header = {
         "schema": RESULTS_SCHEMA,
         "task": config.task,
-        "reference_run": str(config.run_dir),
+        "reference_run": reference,
+        "reference_id": reference_id(config.run_dir),
         "episodes": config.episodes,
         "seed": config.seed,
         "budget_env_steps": budget_of(config, ref_report),
@@ -676,8 +731,12 @@ def run_baselines(config: BaselinesConfig, results_path, *, log=print):
     results = {**header, "methods": {}}
     if results_path.exists():
         old = json.loads(results_path.read_text())
-        if all(old.get(k) == v for k, v in header.items()):
+        # the same reference checkpoints (by id; by path for a file written before the id), episodes and budget
+        same = ("reference_id",) if "reference_id" in old else ("reference_run",)
+        if all(old.get(k) == header[k] for k in ("schema", "task", "episodes", "seed", "budget_env_steps", *same)):
             results["methods"] = old.get("methods", {})
+        elif old.get("methods"):
+            log(f"{results_path}: made from other reference checkpoints, episodes or budget; its entries are replaced")
     for method in config.methods:
         done = results["methods"].get(method)
         if done and (method == "no_exploration" or done["seeds"] == list(config.seeds)):

@@ -4,6 +4,7 @@ import argparse
 import json
 import os
 import sys
+from pathlib import Path
 
 from drake_pns.tasks import CARTPOLE, TASKS
 
@@ -222,6 +223,15 @@ def _int_list(text, flag):
         raise ConfigError(f"{flag} {text!r}: comma-separated integers") from None
 
 
+def _default_reference(task):
+    """`pns baselines`' reference without --run-dir: the finished run runs/<task> if there is
+    one, else the shipped bundle (models/checkpoints/<task>/)."""
+    from drake_pns.bundle import shipped_checkpoints
+
+    run = Path("runs") / task
+    return str(run) if (run / "deploy").exists() else str(shipped_checkpoints(task))
+
+
 def cmd_baselines(args):
     from drake_pns.baselines import METHODS, BaselinesConfig, run_baselines
     from drake_pns.bundle import shipped_checkpoints
@@ -229,7 +239,7 @@ def cmd_baselines(args):
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip()) if args.methods else METHODS
     config = BaselinesConfig(
         task=args.task,
-        run_dir=args.run_dir or f"runs/{args.task}",
+        run_dir=args.run_dir or _default_reference(args.task),
         methods=methods,
         seeds=_int_list(args.seeds, "--seeds"),
         episodes=args.episodes,
@@ -736,7 +746,11 @@ def build_parser():
         help="the paper's comparisons: train each method on our budget, evaluate all on the same episodes",
     )
     c.add_argument("--task", default="striking", choices=["striking", "edge_pushing"])
-    c.add_argument("--run-dir", help="our reference pipeline run (default runs/<task>)")
+    c.add_argument(
+        "--run-dir",
+        help="our reference: a pipeline run folder or a shipped bundle (default runs/<task> if finished, "
+        "else models/checkpoints/<task>; a bundle's methods run in runs/<task>_baselines)",
+    )
     c.add_argument("--methods", help="comma-separated (default every built one; drake_pns.baselines)")
     c.add_argument("--seeds", default="0", help="comma-separated training seeds (default 0)")
     c.add_argument("--episodes", type=int, default=500)

@@ -3,6 +3,7 @@ thresholds, the property-blind task policy of the DR baselines, and one tiny end
 (a tiny pipeline run as the reference, nine methods, results.json and its resume)."""
 
 import json
+import shutil
 from dataclasses import replace
 
 import numpy as np
@@ -239,3 +240,23 @@ def test_tiny_baselines_end_to_end_and_resume(tmp_path, half_succeed, monkeypatc
     monkeypatch.setattr(bl, "RUNNERS", {k: None for k in bl.RUNNERS})
     again = run_baselines(config, out, log=lambda m: None)
     assert again["methods"] == on_disk["methods"]
+
+    # the reference given as the bundle shipped from that run (models/checkpoints/<task>/, a copy
+    # of its deploy/): laid out as a run folder, recognised as the same checkpoints, entries kept
+    from drake_pns.baselines import is_bundle, reference_id
+
+    shipped = tmp_path / "shipped"
+    shutil.copytree(ref / "deploy", shipped)
+    assert is_bundle(shipped) and not is_bundle(ref)
+    from_bundle = replace(config, run_dir=str(shipped), out_dir=str(tmp_path / "bl"))
+    kept = run_baselines(from_bundle, out, log=lambda m: None)
+    assert kept["methods"] == on_disk["methods"] and kept["reference_id"] == reference_id(ref)
+    laid = tmp_path / "bl" / "reference"
+    assert reference_id(laid) == reference_id(ref)
+    assert (laid / "task_policy" / "best.pt").read_bytes() == (shipped / "task_policy.pt").read_bytes()
+    assert (laid / "sensitivity" / "sensitivity.json").exists() and (laid / "config.yaml").exists()
+    # other checkpoints under the same name: the old entries are not theirs
+    thresholds = shipped / "uncertainty_thresholds.json"
+    thresholds.write_bytes(thresholds.read_bytes() + b"\n")
+    with pytest.raises(TypeError):  # RUNNERS are None here: a method had to run again
+        run_baselines(from_bundle, out, log=lambda m: None)
