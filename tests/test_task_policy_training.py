@@ -133,3 +133,13 @@ def test_ppo_starts_from_an_earlier_runs_checkpoint(tmp_path):
         train_task_policy(replace(cfg, init_checkpoint=str(tmp_path / "absent.pt")), tmp_path / "fourth")
     with pytest.raises(ConfigError, match="not both"):
         replace(cfg, warm_start_steps=64)
+    # init_checkpoint_std: the same weights but the action std PPO starts from
+    out = train_task_policy(replace(cfg, init_checkpoint_std=0.05), tmp_path / "fifth", log=lambda m: None)
+    c = load_task_policy(tmp_path / "fifth" / "best.pt", "striking")
+    assert torch.allclose(c.log_std.exp(), torch.full_like(c.log_std, 0.05))
+    assert not torch.allclose(a.log_std.exp(), c.log_std.exp())
+    sa, sc = a.state_dict(), c.state_dict()
+    assert all(torch.equal(sa[k], sc[k]) for k in sa if k != "log_std")
+    assert out["warm_start"]["init_std"] == 0.05
+    with pytest.raises(ConfigError, match="init_checkpoint_std"):
+        replace(cfg, init_checkpoint_std=-0.1)

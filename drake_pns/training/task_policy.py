@@ -141,6 +141,10 @@ class TaskPolicyConfig:
     held-out evaluation is the first candidate for best.pt and is reported as the warm start's
     (warm_start_eval_success). Not with warm_start_steps. A relative path is from the working
     directory."""
+    init_checkpoint_std: float = 0.0
+    """With init_checkpoint: the action std PPO starts from (normalised units), in place of the
+    checkpoint's; 0 keeps the checkpoint's. A smaller std makes the stochastic policy PPO
+    improves closer to the deterministic one that is evaluated and deployed."""
     recurrent: bool = False
     """An LSTM policy on the newest observation and the goal (RecurrentTaskPolicyNet; the DR+LSTM
     baseline `dr_lstm`) in place of the stacked states: property_input "none", stack unused."""
@@ -151,6 +155,8 @@ class TaskPolicyConfig:
             raise ConfigError(
                 f"TaskPolicyConfig.property_input: {self.property_input!r}; one of {', '.join(trainable)}"
             )
+        if self.init_checkpoint_std < 0:
+            raise ConfigError(f"TaskPolicyConfig.init_checkpoint_std must be >= 0, got {self.init_checkpoint_std}")
         if self.init_checkpoint and self.warm_start_steps:
             raise ConfigError(
                 "TaskPolicyConfig.init_checkpoint and warm_start_steps: start from a checkpoint or "
@@ -403,6 +409,10 @@ def _init_from_checkpoint(run, num_workers, log):
         )
     run.policy.load_state_dict(source.state_dict())
     report = {"init_checkpoint": str(path), "init_weights_id": weights_id(source)}
+    if run.config.init_checkpoint_std > 0:
+        with torch.no_grad():
+            run.policy.log_std.fill_(math.log(run.config.init_checkpoint_std))
+        report["init_std"] = run.config.init_checkpoint_std
     _evaluate_start(run, num_workers, report, time.perf_counter(), log, f"initial policy from {path}")
 
 

@@ -64,4 +64,5 @@ critic_warmup_updates: 0
 property_input: privileged
 stack: 5
 init_checkpoint: ''
+init_checkpoint_std: 0.0
 recurrent: false

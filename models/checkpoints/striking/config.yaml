@@ -68,6 +68,7 @@ task_policy:
   property_input: privileged
   stack: 5
   init_checkpoint: ''
+  init_checkpoint_std: 0.0
   recurrent: false
 sensitivity:
   levels:
