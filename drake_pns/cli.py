@@ -63,14 +63,22 @@ def _seconds(text):
 
 def cmd_check_physics(args):
     from drake_pns.scene.checks import check_physics
+    from drake_pns.training.pipeline import PipelineConfig
 
     tasks = [args.task] if args.task else ["striking", "edge_pushing"]
     _check_time_step(args.time_step)
+    # each task's training scene as its pipeline preset trains it, unless a flag says otherwise
+    physics = {}
+    for task in tasks:
+        preset = PipelineConfig.for_task(task).physics
+        physics[task] = (
+            args.object_joint or preset.object_joint,
+            args.time_step if args.time_step is not None else (preset.time_step or None),
+        )
     result = check_physics(
         tasks=tasks,
         progress=lambda m: print(m, file=sys.stderr, flush=True),
-        object_joint=args.object_joint,
-        time_step=args.time_step,
+        physics=physics,
     )
     if args.json:
         _print_json(result)
@@ -558,8 +566,11 @@ def build_parser():
     c.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     _add_scene_flags(
         c,
-        "the training scene's object: planar joints (default) or a free body (EnvConfig.object_joint)",
-        "the training scene's time step [s] (default 1/72; must divide 1/24 s), e.g. 1/144",
+        "the training scene's object: planar joints or a free body (EnvConfig.object_joint; default: "
+        "each task's pipeline preset, drake_pns/configs/<task>.yaml)",
+        "the training scene's time step [s] (default: each task's preset, 1/72 where it sets none; "
+        "must divide 1/24 s), e.g. 1/144",
+        joint_default=None,
     )
     c.set_defaults(func=cmd_check_physics)
 

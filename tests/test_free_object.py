@@ -139,3 +139,20 @@ def test_striking_preset_physics_slides_within_3_percent_at_0_6_and_1_m_per_s():
         mu = 0.3  # the shortest slides, the largest relative error
         d = checks.sliding_distance(sim, _props(dynamic_friction=mu, static_friction=mu), v0=v0)
         assert abs(d / (v0**2 / (2 * mu * 9.81)) - 1.0) <= 0.03
+
+
+def test_pns_check_physics_checks_each_tasks_preset_scene_unless_told(monkeypatch, capsys):
+    """Without --object-joint / --time-step each task's training scene is the one its pipeline
+    preset trains on; a flag applies to every task."""
+    from drake_pns import cli
+    from drake_pns.training.pipeline import PipelineConfig
+
+    seen = []
+    monkeypatch.setattr(checks, "check_physics", lambda **kw: seen.append(kw["physics"]) or {"passed": True, "scenes": {}})
+    assert cli.main(["check-physics", "--json"]) == 0
+    for task, (joint, step) in seen[0].items():
+        preset = PipelineConfig.for_task(task).physics
+        assert joint == preset.object_joint and step == (preset.time_step or None)
+    assert seen[0]["striking"] == ("free", pytest.approx(1 / 168))
+    assert cli.main(["check-physics", "--task", "striking", "--object-joint", "planar", "--time-step", "1/144"]) == 0
+    assert seen[1] == {"striking": ("planar", pytest.approx(1 / 144))}

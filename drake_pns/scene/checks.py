@@ -215,17 +215,24 @@ def check_scene(task, fidelity, object_joint="planar", time_step=None):
 
 
 def check_physics(
-    tasks=tuple(TASKS), fidelities=("training", "hifi"), progress=None, object_joint="planar", time_step=None
+    tasks=tuple(TASKS),
+    fidelities=("training", "hifi"),
+    progress=None,
+    object_joint="planar",
+    time_step=None,
+    physics=None,
 ):
     """Every check in every scene; `object_joint` ("planar" or "free") and `time_step` [s] (None:
-    1/72 s) select the training scene. The CoM comparison (training vs the hydroelastic scene at
-    COM_REFERENCE_TIME_STEP) needs both fidelities."""
+    1/72 s) select the training scene, or `physics` {task: (object_joint, time_step)} per task.
+    The CoM comparison (training vs the hydroelastic scene at COM_REFERENCE_TIME_STEP) needs
+    both fidelities. The summary's `physics` says which training scene each task got."""
+    physics = {task: (physics or {}).get(task, (object_joint, time_step)) for task in tasks}
     scenes = {}
     for task in tasks:
         for fidelity in fidelities:
             if progress:
                 progress(f"checking {task}/{fidelity}")
-            scenes[f"{task}/{fidelity}"] = check_scene(task, fidelity, object_joint, time_step)
+            scenes[f"{task}/{fidelity}"] = check_scene(task, fidelity, *physics[task])
         if {"training", "hifi"} <= set(fidelities):
             if progress:
                 progress(
@@ -248,7 +255,8 @@ def check_physics(
         "com_final_position_max_error_m": max(
             (s["com_final_position_max_error_m"] for s in compared), default=None
         ),
-        "object_joint": object_joint,
+        "object_joint": joints.pop() if len(joints := {j for j, _ in physics.values()}) == 1 else "mixed",
+        "physics": {t: {"object_joint": j, "time_step_s": h} for t, (j, h) in physics.items()},
         "restitution_max_abs_error": max(s["restitution_max_abs_error"] for s in scenes.values()),
         "max_tilt_deg": max(s["max_tilt_deg"] for s in scenes.values()),
     }
