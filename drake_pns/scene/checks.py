@@ -248,6 +248,7 @@ def check_physics(
             for k, (y, xy, t) in s["com_pushes"].items()
         }
     compared = [s for s in scenes.values() if "com_turn_max_abs_error_deg" in s]
+    joints = [joint for joint, _ in physics.values()]
     summary = {
         "friction_max_rel_error": max(s["friction_max_rel_error"] for s in scenes.values()),
         "slide_max_abs_error_m": max(s["slide_max_abs_error_m"] for s in scenes.values()),
@@ -255,7 +256,7 @@ def check_physics(
         "com_final_position_max_error_m": max(
             (s["com_final_position_max_error_m"] for s in compared), default=None
         ),
-        "object_joint": joints.pop() if len(joints := {j for j, _ in physics.values()}) == 1 else "mixed",
+        "object_joint": joints[0] if len(set(joints)) == 1 else "mixed",
         "physics": {t: {"object_joint": j, "time_step_s": h} for t, (j, h) in physics.items()},
         "restitution_max_abs_error": max(s["restitution_max_abs_error"] for s in scenes.values()),
         "max_tilt_deg": max(s["max_tilt_deg"] for s in scenes.values()),
