@@ -54,7 +54,7 @@ def arm_fingerprint(task="striking", mount=None, time_step=HIFI_TIME_STEP, contr
         "edge_margin": float(iiwa.IIWA_EDGE_MARGIN),
         "max_tip_lead": float(iiwa.IIWA_MAX_TIP_LEAD),
         "velocity_limit_fraction": float(iiwa.IIWA_VELOCITY_LIMIT_FRACTION),
-        "joint_command_speed_fraction": float(iiwa.IIWA_JOINT_COMMAND_SPEED_FRACTION),
+        "joint_command_speed_fraction": float(iiwa.IIWA_JOINT_COMMAND_SPEED_FRACTION[spec.name]),
         "joint_acceleration_max": iiwa.IIWA_JOINT_ACCELERATION_MAX.tolist(),
     }
 
@@ -74,6 +74,7 @@ class ArmRig:
             time_step=time_step,
             control_dt=control_dt,
             workspace=self.workspace,
+            joint_command_speed_fraction=iiwa.IIWA_JOINT_COMMAND_SPEED_FRACTION[spec.name],
         )
         self.simulator = Simulator(self.diagram)
         self.root = self.simulator.get_mutable_context()

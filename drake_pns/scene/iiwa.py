@@ -73,8 +73,11 @@ IIWA_KD = 2.0 * np.array([300.0, 300.0, 120.0, 120.0, 30.0, 15.0, 6.0])
 # Fraction of the data-sheet joint speed limits that diff IK may command.
 IIWA_VELOCITY_LIMIT_FRACTION = 0.85
 # Fraction of the data-sheet joint speed limits the joint command (JointCommandLimiter) is
-# clamped to: the hard stop behind diff IK, with headroom for the PD's tracking error.
-IIWA_JOINT_COMMAND_SPEED_FRACTION = 0.90
+# clamped to, per task: the hard stop behind diff IK, with headroom for the PD's tracking error.
+# Edge Pushing's overhead arm, which a free-box policy drives at this clamp in 99 of 100
+# episodes, overshot 0.90 to 1.011 of the data sheet; at 0.85 its worst was 0.93 with the same
+# success (100 episodes, docs/RESULTS.md 2026-12-21).
+IIWA_JOINT_COMMAND_SPEED_FRACTION = {"striking": 0.90, "edge_pushing": 0.85}
 # Clamp on the desired joint accelerations [rad/s^2]: about half the effort left over gravity
 # divided by the joint's own inertia (mass-matrix diagonal) at the Striking workspace centre,
 # 60 for the light wrist. It cuts diff IK's jumps (when a joint reaches its speed limit the
@@ -491,6 +494,7 @@ def AddPlanarDiffIK(
     velocity_limit_fraction=None,
     max_tip_acceleration=None,
     edge_deceleration=None,
+    joint_command_speed_fraction=None,
 ):
     """Adds the planar-velocity command path for the arm in `plant` (already finalized and in
     `builder`) and returns PlanarDiffIKHandles. Export ``handles.command_input`` (v_WTip_xy,
@@ -500,9 +504,13 @@ def AddPlanarDiffIK(
     `max_tip_acceleration` [m/s^2] rate-limits the command (default IIWA_MAX_TIP_ACCELERATION).
     Connects the arm's desired-state AND actuation input ports (inverse-dynamics feed-forward
     of the desired trajectory). `edge_deceleration` [m/s^2] (default: the tip acceleration
-    limit) is how hard the desired tip brakes for a workspace edge.
+    limit) is how hard the desired tip brakes for a workspace edge. `joint_command_speed_fraction`
+    (default Striking's IIWA_JOINT_COMMAND_SPEED_FRACTION) of the data-sheet joint speeds clamps
+    the joint command.
     """
     tip_height = layout.PUSHER_CLEARANCE if tip_height is None else tip_height
+    if joint_command_speed_fraction is None:
+        joint_command_speed_fraction = IIWA_JOINT_COMMAND_SPEED_FRACTION["striking"]
     if max_tip_acceleration is None:
         max_tip_acceleration = IIWA_MAX_TIP_ACCELERATION
     workspace = layout.STRIKING.pusher_workspace if workspace is None else workspace
@@ -545,7 +553,7 @@ def AddPlanarDiffIK(
             dt=control_dt,
             q_lower=controller_plant.GetPositionLowerLimits(),
             q_upper=controller_plant.GetPositionUpperLimits(),
-            v_max=IIWA_JOINT_COMMAND_SPEED_FRACTION * controller_plant.GetVelocityUpperLimits(),
+            v_max=joint_command_speed_fraction * controller_plant.GetVelocityUpperLimits(),
             a_max=IIWA_JOINT_ACCELERATION_MAX,
         ),
     )
@@ -626,9 +634,11 @@ def BuildArmOnlyDiagram(
     max_tip_acceleration=None,
     velocity_limit_fraction=None,
     q_nominal=None,
+    joint_command_speed_fraction=None,
 ):
-    """A diagram with the arm alone (no table, no object) and the planar diff-IK command path,
-    its velocity command exported as "v_WTip_xy". Returns (diagram, plant, iiwa, diffik)."""
+    """A diagram with the arm alone (no table, no object) and the planar diff-IK command path
+    (AddPlanarDiffIK's arguments), its velocity command exported as "v_WTip_xy". Returns
+    (diagram, plant, iiwa, diffik)."""
     from pydrake.all import AddMultibodyPlant, DiagramBuilder, MultibodyPlantConfig
 
     builder = DiagramBuilder()
@@ -649,6 +659,7 @@ def BuildArmOnlyDiagram(
         max_tip_acceleration=max_tip_acceleration,
         velocity_limit_fraction=velocity_limit_fraction,
         q_nominal=q_nominal,
+        joint_command_speed_fraction=joint_command_speed_fraction,
     )
     builder.ExportInput(diffik.command_input, "v_WTip_xy")
     return builder.Build(), plant, arm, diffik
@@ -692,6 +703,7 @@ def check_strike_speed(
         workspace=ws,
         max_tip_acceleration=max_tip_acceleration,
         velocity_limit_fraction=velocity_limit_fraction,
+        joint_command_speed_fraction=IIWA_JOINT_COMMAND_SPEED_FRACTION[spec.name],
     )
     simulator = Simulator(diagram)
     root = simulator.get_mutable_context()

@@ -5,7 +5,12 @@ planar-velocity command path through differential IK (iiwa.py)."""
 from dataclasses import dataclass
 
 from drake_pns.scene.hifi import HIFI_TIME_STEP, AddHifiPlant
-from drake_pns.scene.iiwa import AddIiwaWithPusher, AddPlanarDiffIK, iiwa_base_pose
+from drake_pns.scene.iiwa import (
+    IIWA_JOINT_COMMAND_SPEED_FRACTION,
+    AddIiwaWithPusher,
+    AddPlanarDiffIK,
+    iiwa_base_pose,
+)
 from drake_pns.scene.iiwa_limits import AddArmLimitMonitor
 from drake_pns.tasks import get_task
 
@@ -44,8 +49,14 @@ def AddIiwaScene(builder, task, *, time_step=HIFI_TIME_STEP, X_WBase=None):
     pusher = ArmPusherHandles(
         arm.model_instance, arm.pusher_body, tuple(plant.GetCollisionGeometriesForBody(arm.pusher_body))
     )
+    spec = get_task(task)
     diff_ik = AddPlanarDiffIK(
-        builder, plant, arm, control_dt=DIFF_IK_PERIOD, workspace=get_task(task).layout.pusher_workspace
+        builder,
+        plant,
+        arm,
+        control_dt=DIFF_IK_PERIOD,
+        workspace=spec.layout.pusher_workspace,
+        joint_command_speed_fraction=IIWA_JOINT_COMMAND_SPEED_FRACTION[spec.name],
     )
     monitor = AddArmLimitMonitor(builder, plant, arm.model_instance, period=time_step)
     scene = IiwaScene(task, plant, scene_graph, obj, pusher, arm, diff_ik, time_step, monitor)
