@@ -60,7 +60,8 @@ def test_preset_resolves_to_the_replace_chain_it_replaced(task):
     # files. Changed on purpose since: the physics section (checked below), envs_per_plant
     # (4 then, 0 = by the scene now) and, for Striking since its free-puck run, the PPO budget
     # (1.5 M then) and the switch floor (1.0 s then; the paper's rule now), and since session 6
-    # the task episodes started from probed scenes (none then).
+    # the task episodes started from probed scenes (none then); Edge Pushing's since its free-box
+    # run (2026-12-21), below.
     old = load_config(PipelineConfig, DATA / f"for_task_{task}.yaml")
     preset = PipelineConfig.for_task(task)
     tp, ex = preset.task_policy, preset.exploration
@@ -71,6 +72,27 @@ def test_preset_resolves_to_the_replace_chain_it_replaced(task):
             vec=replace(tp.vec, env=replace(tp.vec.env, exploration_start_probability=0.0)),
         )
         preset = replace(preset, thresholds=replace(preset.thresholds, min_exploration_time_s=1.0))
+    if task == "edge_pushing":  # the free-box run of 2026-12-21: fine-tuned, Striking's exploration
+        tp = replace(
+            tp,
+            vec=replace(tp.vec, env=replace(tp.vec.env, exploration_start_probability=0.0)),
+            total_env_steps=5_000_000,
+            eval_every=100,
+            eval_episodes=100,
+            critic_warmup_updates=0,
+            init_checkpoint="",
+        )
+        ex = replace(
+            ex,
+            vec=replace(ex.vec, env=replace(ex.vec.env, exploration_max_forward=0.0)),
+            ppo=replace(ex.ppo, clip_value_loss=True, desired_kl=0.01, max_learning_rate=0.001),
+            total_env_steps=600_000,
+            init_std=0.5,
+            warm_start_episodes=0,
+            critic_warmup_updates=0,
+            reward_scale=1.0,
+            refit_episodes=0,
+        )
     preset = replace(
         preset,
         physics=PhysicsConfig(),
@@ -90,8 +112,9 @@ def test_striking_trains_on_the_free_puck_at_1_168_s_with_the_arm_response():
 
 
 def test_physics_set_in_a_stage_environment_is_an_error(tmp_path):
-    path = _write(tmp_path, "p.yaml", "task_policy:\n  vec:\n    env:\n      object_joint: free\n")
-    with pytest.raises(ConfigError, match="task_policy.vec.env.object_joint.*set physics.object_joint"):
+    # (a stage value equal to EnvConfig's default cannot be told from an unset one: 1/144 s here)
+    path = _write(tmp_path, "p.yaml", "task_policy:\n  vec:\n    env:\n      time_step: 0.006944444444444444\n")
+    with pytest.raises(ConfigError, match="task_policy.vec.env.time_step.*set physics.time_step"):
         load_pipeline_config("edge_pushing", [path])
 
 
@@ -192,18 +215,8 @@ def test_print_config_is_the_resolved_config_with_the_flags_last(tmp_path, capsy
     assert (tmp_path / "config.yaml").read_text() == out == config_yaml(expected)
 
 
-# What each shipped run was configured with, built independently of its config.yaml. The runs
-# of 2026-12-14 asked for 4 copies per plant (envs_per_plant's default then) and trained in the
-# planar 1/72 s scene (PhysicsConfig's default).
-def _copies_4(cfg):
-    tp, ex = cfg.task_policy, cfg.exploration
-    return replace(
-        cfg,
-        task_policy=replace(tp, vec=replace(tp.vec, envs_per_plant=4)),
-        exploration=replace(ex, vec=replace(ex.vec, envs_per_plant=4)),
-    )
-
-
+# What each shipped run was configured with, built independently of its config.yaml. The
+# CartPole run of 2026-12-14 asked for 4 copies per plant (envs_per_plant's default then).
 def _striking_run():
     # the free-puck run of 2026-12-15 is the preset itself
     return PipelineConfig.for_task("striking").resolved()
@@ -214,20 +227,15 @@ def _cartpole_run():
     return replace(cfg, vec=replace(cfg.vec, envs_per_plant=4))
 
 
-def _edge_pushing_run(r_motion):
-    cfg = PipelineConfig.for_task("edge_pushing")
-    exploration = replace(cfg.exploration, r_slide=0.0, estimator_epochs=1, estimator_minibatch_envs=64)
-    if r_motion:
-        exploration = replace(exploration, r_motion=0.5)
-    return _copies_4(
-        replace(cfg, task_policy=replace(cfg.task_policy, total_env_steps=1_720_000), exploration=exploration)
-    ).resolved()
+def _edge_pushing_run():
+    # the free-box run of 2026-12-21 is the preset itself
+    return PipelineConfig.for_task("edge_pushing").resolved()
 
 
 SHIPPED_RUNS = {
     "striking": (PipelineConfig, _striking_run),
     "cartpole": (TaskPolicyConfig, _cartpole_run),
-    "edge_pushing": (PipelineConfig, lambda: _edge_pushing_run(r_motion=True)),
+    "edge_pushing": (PipelineConfig, _edge_pushing_run),
 }
 SHIPPED = [
     pytest.param(p, id=p.parent.name) for p in sorted((ROOT / "models" / "checkpoints").glob("*/config.yaml"))

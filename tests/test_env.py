@@ -237,20 +237,20 @@ def test_exploration_starts_need_one_plant_per_environment():
         VecEnv(VecEnvConfig(env=env))  # planar: 4 copies per plant by default
     check_plant_copies(VecEnvConfig(env=env, envs_per_plant=1))
     check_plant_copies(VecEnvConfig(env=replace(env, object_joint="free")))
-    # a pipeline config is checked once its physics is in the stages: free (Striking) passes,
-    # planar (Edge Pushing's preset) does not
-    for task, ok in (("striking", True), ("edge_pushing", False)):
-        cfg = PipelineConfig.for_task(task)
-        tp = replace(
-            cfg.task_policy,
-            vec=replace(
-                cfg.task_policy.vec, env=replace(cfg.task_policy.vec.env, exploration_start_probability=0.5)
-            ),
-        )
+    # a pipeline config is checked once its physics is in the stages: free (both presets) passes,
+    # planar does not
+    preset = PipelineConfig.for_task("striking")
+
+    def starts(p):
+        tp = preset.task_policy
+        return replace(tp, vec=replace(tp.vec, env=replace(tp.vec.env, exploration_start_probability=p)))
+
+    for physics, ok in (("free", True), ("planar", False)):
+        cfg = replace(preset, task_policy=starts(0.0), physics=replace(preset.physics, object_joint=physics))
         if ok:
-            replace(cfg, task_policy=tp)
+            replace(cfg, task_policy=starts(0.5))
         else:
             with pytest.raises(ConfigError, match="task_policy.vec: .*one plant per environment"):
-                replace(cfg, task_policy=tp)
+                replace(cfg, task_policy=starts(0.5))
     with pytest.raises(ConfigError, match="exploration_start_probability must lie in"):
         EnvConfig(exploration_start_probability=1.5)
