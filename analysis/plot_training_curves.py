@@ -2,7 +2,7 @@
 
 - task policy: training-episode success rate over the logged window (log.jsonl,
   ``success_rate_window``) and held-out success of the deterministic policy (eval.jsonl; the
-  expert warm start's, from training_report.json, as a star at 0 PPO steps);
+  warm start's (the expert clone or init_checkpoint), from training_report.json, as a star at 0 PPO steps);
 - exploration: rate of episodes whose estimate is accurate at the end (within the sensitivity
   thresholds, ``accurate_at_end_rate``) and failure rate (exploration/log.jsonl);
 - exploration: per-property RMSE of the estimator, normalised units (``rmse_normalised``).
@@ -47,7 +47,7 @@ def load_run(path):
 
 
 def _warm_start_success(report_path):
-    """The expert warm start's held-out success (training_report.json), or None."""
+    """The warm start's (expert clone or init_checkpoint) held-out success (training_report.json), or None."""
     if not report_path.is_file():
         return None
     stage = json.loads(report_path.read_text()).get("stages", {}).get("task_policy", {})
@@ -88,9 +88,7 @@ def plot_training_curves(runs, out, window=10):
             if x:
                 ax.plot(x, y, "o--", ms=4, color=c, label=f"{tag}held-out eval")
             if run.get("warm_start") is not None:  # plotted at 0 PPO steps
-                ax.plot(
-                    [0], [run["warm_start"]], "*", ms=10, color=c, label=f"{tag}held-out, expert warm start"
-                )
+                ax.plot([0], [run["warm_start"]], "*", ms=10, color=c, label=f"{tag}held-out, warm start")
         if "exploration" in axes and run["exploration"]:
             ax = axes["exploration"]
             for key, ls, what in (

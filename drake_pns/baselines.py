@@ -733,10 +733,14 @@ def run_baselines(config: BaselinesConfig, results_path, *, log=print):
         old = json.loads(results_path.read_text())
         # the same reference checkpoints (by id; by path for a file written before the id), episodes and budget
         same = ("reference_id",) if "reference_id" in old else ("reference_run",)
-        if all(old.get(k) == header[k] for k in ("schema", "task", "episodes", "seed", "budget_env_steps", *same)):
+        if all(
+            old.get(k) == header[k] for k in ("schema", "task", "episodes", "seed", "budget_env_steps", *same)
+        ):
             results["methods"] = old.get("methods", {})
         elif old.get("methods"):
-            log(f"{results_path}: made from other reference checkpoints, episodes or budget; its entries are replaced")
+            log(
+                f"{results_path}: made from other reference checkpoints, episodes or budget; its entries are replaced"
+            )
     for method in config.methods:
         done = results["methods"].get(method)
         if done and (method == "no_exploration" or done["seeds"] == list(config.seeds)):

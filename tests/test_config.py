@@ -113,7 +113,9 @@ def test_striking_trains_on_the_free_puck_at_1_168_s_with_the_arm_response():
 
 def test_physics_set_in_a_stage_environment_is_an_error(tmp_path):
     # (a stage value equal to EnvConfig's default cannot be told from an unset one: 1/144 s here)
-    path = _write(tmp_path, "p.yaml", "task_policy:\n  vec:\n    env:\n      time_step: 0.006944444444444444\n")
+    path = _write(
+        tmp_path, "p.yaml", "task_policy:\n  vec:\n    env:\n      time_step: 0.006944444444444444\n"
+    )
     with pytest.raises(ConfigError, match="task_policy.vec.env.time_step.*set physics.time_step"):
         load_pipeline_config("edge_pushing", [path])
 

@@ -148,11 +148,16 @@ def test_pns_check_physics_checks_each_tasks_preset_scene_unless_told(monkeypatc
     from drake_pns.training.pipeline import PipelineConfig
 
     seen = []
-    monkeypatch.setattr(checks, "check_physics", lambda **kw: seen.append(kw["physics"]) or {"passed": True, "scenes": {}})
+    monkeypatch.setattr(
+        checks, "check_physics", lambda **kw: seen.append(kw["physics"]) or {"passed": True, "scenes": {}}
+    )
     assert cli.main(["check-physics", "--json"]) == 0
     for task, (joint, step) in seen[0].items():
         preset = PipelineConfig.for_task(task).physics
         assert joint == preset.object_joint and step == (preset.time_step or None)
     assert seen[0]["striking"] == ("free", pytest.approx(1 / 168))
-    assert cli.main(["check-physics", "--task", "striking", "--object-joint", "planar", "--time-step", "1/144"]) == 0
+    assert (
+        cli.main(["check-physics", "--task", "striking", "--object-joint", "planar", "--time-step", "1/144"])
+        == 0
+    )
     assert seen[1] == {"striking": ("planar", pytest.approx(1 / 144))}

@@ -156,7 +156,9 @@ class TaskPolicyConfig:
                 f"TaskPolicyConfig.property_input: {self.property_input!r}; one of {', '.join(trainable)}"
             )
         if self.init_checkpoint_std < 0:
-            raise ConfigError(f"TaskPolicyConfig.init_checkpoint_std must be >= 0, got {self.init_checkpoint_std}")
+            raise ConfigError(
+                f"TaskPolicyConfig.init_checkpoint_std must be >= 0, got {self.init_checkpoint_std}"
+            )
         if self.init_checkpoint and self.warm_start_steps:
             raise ConfigError(
                 "TaskPolicyConfig.init_checkpoint and warm_start_steps: start from a checkpoint or "
