@@ -58,7 +58,7 @@ def table(results):
 
 def plot(results, out):
     data = rows(results)
-    fig = Figure(figsize=(1.1 * len(data) + 2, 4))
+    fig = Figure(figsize=(max(1.1 * len(data) + 2, 8.0), 4))
     ax = fig.subplots()
     for i, (_, ours, theirs) in enumerate(data):
         if ours:
