@@ -707,11 +707,20 @@ RUNNERS = {
 }
 
 
+def _repo_relative(path):
+    """`path` relative to the working directory when it lies below it (results.json names the
+    reference as the repository does, models/checkpoints/<task>), else as given."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def run_baselines(config: BaselinesConfig, results_path, *, log=print):
     """Every method of `config` in turn; results_path (JSON) is rewritten after each one, and a
     method already in it for the same episodes, seed and seeds is kept (an interrupted call
     resumes). Returns the results dict."""
-    reference = str(config.run_dir)
+    reference = _repo_relative(config.run_dir)
     if is_bundle(config.run_dir):  # a shipped bundle: laid out as a run folder beside the methods' runs
         out = config.out_dir or str(Path("runs") / f"{config.task}_baselines")
         ref_dir = reference_from_bundle(config.run_dir, Path(out) / "reference")

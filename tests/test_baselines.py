@@ -5,6 +5,7 @@ thresholds, the property-blind task policy of the DR baselines, and one tiny end
 import json
 import shutil
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -260,3 +261,13 @@ def test_tiny_baselines_end_to_end_and_resume(tmp_path, half_succeed, monkeypatc
     thresholds.write_bytes(thresholds.read_bytes() + b"\n")
     with pytest.raises(TypeError):  # RUNNERS are None here: a method had to run again
         run_baselines(from_bundle, out, log=lambda m: None)
+
+
+def test_results_name_the_reference_relative_to_the_working_directory(tmp_path, monkeypatch):
+    from drake_pns.baselines import _repo_relative
+
+    (tmp_path / "models" / "checkpoints" / "striking").mkdir(parents=True)
+    monkeypatch.chdir(tmp_path)
+    inside = tmp_path / "models" / "checkpoints" / "striking"
+    assert _repo_relative(inside) == str(Path("models") / "checkpoints" / "striking")
+    assert _repo_relative("/elsewhere/run") == "/elsewhere/run"
