@@ -172,3 +172,20 @@ def test_edge_pushing_arm_response_was_measured_on_its_deployed_arm():
     data = json.loads(ar.path_for("edge_pushing").read_text())
     assert data["strike_speed"] == 0.6  # the task's max_pusher_speed, not Striking's 1.2
     assert data["worst"]["qdot_max_ratio"] <= 1.0 and response.measured_on["task"] == "edge_pushing"
+
+
+@pytest.mark.parametrize("task", ["striking", "edge_pushing"])
+def test_the_scalar_limits_equal_the_vectorised_ones(task):
+    """ArmResponse.limits_one (the one-environment path of the training pusher) gives what
+    limits gives, for any command direction, a zero command and tips outside the lanes."""
+    from drake_pns.scene.arm_response import ArmResponse, path_for
+
+    response = ArmResponse.load(path_for(task))
+    rng = np.random.default_rng(11)
+    p = rng.uniform(-0.9, 0.9, size=(300, 2))
+    v = rng.uniform(-1.5, 1.5, size=(300, 2)) * (rng.uniform(size=(300, 1)) < 0.9)
+    v[:20, 1] = 0.0  # pure x, pure y and zero commands
+    v[20:40, 0] = 0.0
+    for pi, vi in zip(p, v):
+        expected = [float(x[0]) for x in response.limits(pi[None], vi[None])]
+        np.testing.assert_allclose(response.limits_one(pi, vi), expected, rtol=0, atol=1e-12)

@@ -161,3 +161,31 @@ def test_pns_check_physics_checks_each_tasks_preset_scene_unless_told(monkeypatc
         == 0
     )
     assert seen[1] == {"striking": ("planar", pytest.approx(1 / 144))}
+
+
+def test_free_body_readings_from_the_state_equal_drakes_pose_and_velocity():
+    """Slot reads a free object's pose, velocity, tilt and height from the state vector; they
+    must be what EvalBodyPoseInWorld / EvalBodySpatialVelocityInWorld give, tilted and spun."""
+    from drake_pns.scene.frames import yaw_of
+
+    sim = SceneSim("striking", "training", object_joint="free")
+    body = sim.scene.object.body
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        sim.reset(STRIKING.sample(rng), np.array([0.0, 0.0, rng.uniform(-3.0, 3.0)]), np.array([-0.12, 0.0]))
+        rpy = RollPitchYaw(rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-3.0, 3.0))
+        sim.plant.SetFreeBodyPose(sim.plant_context, body, RigidTransform(rpy, [0.1, -0.05, 0.05]))
+        sim.set_object_velocity(rng.uniform(-1.0, 1.0, size=3))
+        sim.command((0.4, 0.1))
+        sim.advance(1.0 / 24.0)
+        X = sim.plant.EvalBodyPoseInWorld(sim.plant_context, body)
+        V = sim.plant.EvalBodySpatialVelocityInWorld(sim.plant_context, body)
+        tilt = math.degrees(math.acos(min(1.0, max(-1.0, X.rotation().matrix()[2, 2]))))
+        np.testing.assert_allclose(
+            sim.object_pose(), [X.translation()[0], X.translation()[1], yaw_of(X)], rtol=0, atol=1e-12
+        )
+        np.testing.assert_allclose(
+            sim.object_velocity(), [V.translational()[0], V.translational()[1], V.rotational()[2]], atol=1e-12
+        )
+        assert sim.object_tilt_deg() == pytest.approx(tilt, abs=1e-6) and tilt > 0.5
+        assert sim.object_height() == pytest.approx(X.translation()[2], abs=1e-12)

@@ -17,6 +17,7 @@ No pydrake, no torch: the training environment can import it.
 
 import json
 import math
+from bisect import bisect_right
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -160,8 +161,71 @@ class ArmResponse:
             out.append(w[:, 0] * x_val + w[:, 1] * y_val)
         return tuple(out)
 
+    def limits_one(self, p_xy, v_cmd):
+        """`limits` for one environment, in plain floats: (delay [s], speed ceiling [m/s],
+        acceleration [m/s^2]) for the command v_cmd (2,) with the tip at p_xy (2,). The same
+        arithmetic as `limits` (tests/test_arm_response.py holds them equal) at a tenth of its
+        cost: numpy's per-call overhead on length-1 arrays was most of a training step's Python
+        (docs/EXPERIMENTS.md, session 9)."""
+        tables = self.__dict__.get("_scalar_tables")
+        if tables is None:
+            tables = _ScalarTables(self)
+            object.__setattr__(self, "_scalar_tables", tables)  # a cache of the frozen tables
+        return tables.limits(float(p_xy[0]), float(p_xy[1]), float(v_cmd[0]), float(v_cmd[1]))
+
     def filter(self, num_envs=1, control_dt=1.0 / 24.0, substeps=16):
         return ArmResponseFilter(self, num_envs=num_envs, control_dt=control_dt, substeps=substeps)
+
+
+def _interp(x, xp, fp):
+    """np.interp(x, xp, fp) for one float x and lists xp (increasing), fp: the ends held."""
+    if x <= xp[0]:
+        return fp[0]
+    if x >= xp[-1]:
+        return fp[-1]
+    i = bisect_right(xp, x) - 1
+    slope = (fp[i + 1] - fp[i]) / (xp[i + 1] - xp[i])
+    return slope * (x - xp[i]) + fp[i]
+
+
+class _ScalarTables:
+    """An ArmResponse's tables as Python lists, for ArmResponse.limits_one."""
+
+    def __init__(self, response):
+        self.lanes = {d: response.lanes[d].tolist() for d in DIRECTIONS}
+        self.delay = {d: response.delay[d].tolist() for d in DIRECTIONS}
+        self.acceleration = {d: response.acceleration[d].tolist() for d in DIRECTIONS}
+        self.ceiling = {d: response.speed_ceiling[d].tolist() for d in DIRECTIONS}
+        self.profiles = {
+            d: [None if p is None else (p[0].tolist(), p[1].tolist()) for p in response.profiles[d]]
+            for d in DIRECTIONS
+        }
+
+    def _ceiling(self, d, px, py):
+        along, cross = (px, py) if d[1] == "x" else (py, px)
+        if d[0] == "-":
+            along = -along
+        per_lane = [
+            c if prof is None else _interp(along, *prof) for c, prof in zip(self.ceiling[d], self.profiles[d])
+        ]
+        return _interp(cross, self.lanes[d], per_lane)
+
+    def limits(self, px, py, vx, vy):
+        ax, ay = abs(vx), abs(vy)
+        total = ax + ay
+        if total == 0.0:
+            wx, wy = 1.0, 0.0
+        else:
+            wx, wy = ax / max(total, 1e-12), ay / max(total, 1e-12)
+        dx, dy = ("+x" if vx >= 0.0 else "-x"), ("+y" if vy >= 0.0 else "-y")
+        delay = wx * _interp(py, self.lanes[dx], self.delay[dx]) + wy * _interp(
+            px, self.lanes[dy], self.delay[dy]
+        )
+        ceiling = wx * self._ceiling(dx, px, py) + wy * self._ceiling(dy, px, py)
+        accel = wx * _interp(py, self.lanes[dx], self.acceleration[dx]) + wy * _interp(
+            px, self.lanes[dy], self.acceleration[dy]
+        )
+        return delay, ceiling, accel
 
 
 def _profile(row):
@@ -216,7 +280,7 @@ class ArmResponseFilter:
         """`step` for one environment in plain floats: the same arithmetic without numpy's
         per-call overhead (the vectorised loop on (1, 2) arrays cost as much as the Drake step of
         a free puck at 1/168 s; measured in docs/PHYSICS.md)."""
-        delay, ceiling, accel = (float(x[0]) for x in self.response.limits(p_xy[None], v_cmd[None]))
+        delay, ceiling, accel = self.response.limits_one(p_xy, v_cmd)
         cx, cy = float(v_cmd[0]), float(v_cmd[1])
         px, py = float(self.previous[0, 0]), float(self.previous[0, 1])
         vx, vy = float(self.velocity[0, 0]), float(self.velocity[0, 1])

@@ -17,7 +17,6 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from drake_pns.scene.apply import ApplyObjectProperties
-from drake_pns.scene.frames import yaw_of
 from drake_pns.scene.hifi import AddHydroelasticScene
 from drake_pns.scene.restitution import load_restitution_map
 from drake_pns.scene.training import AddTrainingScenes
@@ -132,6 +131,9 @@ class Slot:
         if self._planar:
             q, v = obj.planar_joint.position_start(), nq + obj.planar_joint.velocity_start()
             self._obj_q, self._obj_v = slice(q, q + 3), slice(v, v + 3)
+        else:  # the free body's state: q = (qw, qx, qy, qz, x, y, z), v = (w_WB, v_WB) in W
+            q, v = obj.body.floating_positions_start(), nq + obj.body.floating_velocities_start_in_v()
+            self._obj_q, self._obj_v = slice(q, q + 7), slice(v, v + 6)
         self._pusher_q = [pusher.x_joint.position_start(), pusher.y_joint.position_start()]
         self._pusher_v = [nq + pusher.x_joint.velocity_start(), nq + pusher.y_joint.velocity_start()]
 
@@ -180,34 +182,43 @@ class Slot:
         )
 
     # -- readings (this copy's table coordinates) ---------------------------------------------
+    # A free body's readings come from the state vector, not from EvalBodyPoseInWorld and
+    # friends: the same numbers (tests/test_scene.py) at a fraction of the pybind calls' cost,
+    # which was a tenth of a training step (docs/EXPERIMENTS.md, session 9).
     def object_pose(self):
         """(x, y, yaw) [m, m, rad] of the object body origin (the geometric centre)."""
+        x = self.group.state()
         if self._planar:
-            p = self.group.state()[self._obj_q].copy()
+            p = x[self._obj_q].copy()
         else:
-            X = self.group.plant.EvalBodyPoseInWorld(self.group.plant_context, self.scene.object.body)
-            p = np.array([X.translation()[0], X.translation()[1], yaw_of(X)])
+            q = x[self._obj_q]
+            p = np.array([q[4], q[5], _quaternion_yaw(q)])
         p[0] -= self.ox
         p[1] -= self.oy
         return p
 
     def object_velocity(self):
         """(vx, vy, wz) [m/s, m/s, rad/s] of the body origin."""
+        v = self.group.state()[self._obj_v]
         if self._planar:
-            return self.group.state()[self._obj_v].copy()
-        V = self.group.plant.EvalBodySpatialVelocityInWorld(self.group.plant_context, self.scene.object.body)
-        return np.array([V.translational()[0], V.translational()[1], V.rotational()[2]])
+            return v.copy()
+        return np.array([v[3], v[4], v[2]])
 
     def object_tilt_deg(self):
         """Angle [deg] between the object's z axis and the world's (0 for a planar object)."""
-        X = self.group.plant.EvalBodyPoseInWorld(self.group.plant_context, self.scene.object.body)
-        return math.degrees(math.acos(min(1.0, max(-1.0, X.rotation().matrix()[2, 2]))))
+        if self._planar:
+            return 0.0
+        w, x, y, z = self.group.state()[self._obj_q][:4]
+        r22 = 1.0 - 2.0 * (x * x + y * y) / (w * w + x * x + y * y + z * z)
+        return math.degrees(math.acos(min(1.0, max(-1.0, r22))))
 
     def object_height(self):
         """World z [m] of the object body origin (its geometric centre)."""
-        return self.group.plant.EvalBodyPoseInWorld(
-            self.group.plant_context, self.scene.object.body
-        ).translation()[2]
+        if self._planar:
+            return self.group.plant.EvalBodyPoseInWorld(
+                self.group.plant_context, self.scene.object.body
+            ).translation()[2]
+        return float(self.group.state()[self._obj_q][6])
 
     def pusher_xy(self):
         q = self.group.state()
@@ -215,6 +226,15 @@ class Slot:
 
     def pusher_velocity(self):
         return self.group.state()[self._pusher_v]
+
+
+def _quaternion_yaw(q):
+    """frames.yaw_of for a free body's positions q = (qw, qx, qy, qz, ...): atan2 of the rotation
+    matrix's entries (1, 0) and (0, 0), the quaternion not assumed unit (as Drake's
+    RotationMatrix(Quaternion) does)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    s = 2.0 / (w * w + x * x + y * y + z * z)
+    return math.atan2(s * (x * y + w * z), 1.0 - s * (y * y + z * z))
 
 
 class SceneSim(SceneGroup):
