@@ -5,11 +5,16 @@ each given as the file or as its folder (e.g. models/checkpoints/cartpole).
 
 One input: one panel per property (drake_pns.plotting.plot_sensitivity). Several inputs (or
 --overlay): one panel per input (task) with every property's data and fit overlaid and its
-threshold dashed, as in the paper's main sensitivity figure.
+threshold dashed, as in the paper's main sensitivity figure. --families: a row per input and a
+column per uni-modal family (Gaussian, Beta, Gamma), each family fitted afresh to every
+property's data with its own threshold dashed, as in the paper's appendix figure ("Different
+uni-modal functions fitted"); the family the file chose is marked with a star.
 
     python analysis/plot_sensitivity.py sensitivity.json --out sensitivity.png
     python analysis/plot_sensitivity.py runs/striking/sensitivity runs/edge_pushing/sensitivity \\
         models/checkpoints/cartpole --out sensitivity_tasks.png
+    python analysis/plot_sensitivity.py models/checkpoints/striking models/checkpoints/edge_pushing \
+        models/checkpoints/cartpole --families --out docs/figures/sensitivity_fits.png
     python analysis/plot_sensitivity.py demo.json --write-synthetic --out demo.png  # no simulation
 """
 
@@ -78,6 +83,63 @@ def plot_overlay(results, out):
     return out
 
 
+def family_fits(result):
+    """{family: [(PropertySensitivity, UnimodalFit or None, threshold or None)]}: each family
+    fitted to each property's data (None where it does not converge); the threshold of that
+    fit at the file's p, None for a property the file found saturated (no significant decline:
+    no family gives it a threshold) or whose crossing lies beyond the measured errors."""
+    out = {}
+    for family in sens.FAMILIES:
+        rows = []
+        for ps in result.properties:
+            d = ps.data
+            try:
+                fit = sens.fit_unimodal(d.levels, d.success_rate, family, d.trials, upper=result.eps_max)
+            except (RuntimeError, ValueError):
+                rows.append((ps, None, None))
+                continue
+            th = None
+            if not ps.saturated:
+                t = sens.threshold(fit, result.p, result.eps_max)
+                th = None if t.saturated or t.value > float(d.levels.max()) else t.value
+            rows.append((ps, fit, th))
+        out[family] = rows
+    return out
+
+
+def plot_families(results, out):
+    """results: {label: SensitivityResult}; a row per label, a column per family."""
+    families = sens.FAMILIES
+    fig = Figure(figsize=(4.4 * len(families), 3.3 * len(results)))
+    axes = fig.subplots(len(results), len(families), sharey=True, squeeze=False)
+    colours = matplotlib.colormaps["tab10"]
+    for row, (label, result) in zip(axes, results.items()):
+        fits = family_fits(result)
+        for ax, family in zip(row, families):
+            for j, (ps, fit, th) in enumerate(fits[family]):
+                c = colours(j % 10)
+                ax.plot(ps.data.levels, ps.data.success_rate, "o", ms=3, color=c, alpha=0.7)
+                if fit is None:
+                    ax.plot([], [], color=c, label=f"{ps.name}: no fit")
+                    continue
+                eps = np.linspace(0.0, ps.data.levels.max(), 200)
+                star = "*" if ps.fit.family == family else ""
+                tag = "sat." if th is None else f"eps* {th:.2f}"
+                ax.plot(eps, fit(eps), color=c, label=f"{ps.name}{star} ({tag}, RMSE {fit.rmse:.3f})")
+                if th is not None:
+                    ax.axvline(th, ls="--", color=c, lw=1)
+            ax.set_title(f"{label}: {family}")
+            ax.set_ylim(-0.05, 1.05)
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize=6, loc="lower left")
+        row[0].set_ylabel("task success rate")
+    for ax in axes[-1]:
+        ax.set_xlabel("normalised estimation error")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("paths", nargs="+", help="sensitivity JSONs or folders holding sensitivity.json")
@@ -85,6 +147,9 @@ def main(argv=None):
     ap.add_argument("--confidence", type=float, default=0.95, help="Wilson interval confidence level")
     ap.add_argument("--overlay", action="store_true", help="overlay the properties even for one input")
     ap.add_argument("--write-synthetic", action="store_true", help="first write a synthetic file to PATH")
+    ap.add_argument(
+        "--families", action="store_true", help="a row per input, a column per family (the appendix figure)"
+    )
     args = ap.parse_args(argv)
     if args.write_synthetic:
         if len(args.paths) != 1:
@@ -96,13 +161,13 @@ def main(argv=None):
         print(f"plot_sensitivity: error: no sensitivity file {', '.join(missing)}", file=sys.stderr)
         return 2
     results = [sens.load_sensitivity(f) for f in files]
-    if len(results) == 1 and not args.overlay:
+    labels = [label_of(r, f) for r, f in zip(results, files)]
+    labels = [lab if labels.count(lab) == 1 else f"{lab} ({f.parent.name})" for lab, f in zip(labels, files)]
+    if args.families:
+        plot_families(dict(zip(labels, results)), args.out)
+    elif len(results) == 1 and not args.overlay:
         plot(results[0], args.out, args.confidence)
     else:
-        labels = [label_of(r, f) for r, f in zip(results, files)]
-        labels = [
-            lab if labels.count(lab) == 1 else f"{lab} ({f.parent.name})" for lab, f in zip(labels, files)
-        ]
         plot_overlay(dict(zip(labels, results)), args.out)
     print(f"wrote {args.out}")
     return 0

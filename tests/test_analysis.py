@@ -208,6 +208,30 @@ def test_sensitivity_from_a_folder_and_several_tasks(tmp_path, script):
     assert mod.main([str(tmp_path / "nowhere"), "--out", str(tmp_path / "x.png")]) == 2
 
 
+def test_sensitivity_families_figure_fits_every_family_with_its_own_threshold(tmp_path, script):
+    """--families: each of Gaussian / Beta / Gamma fitted to each property's data; a property
+    the file found saturated gets no threshold from any family, a declining one gets one from
+    every family that fits, near the file's own."""
+    from drake_pns import sensitivity as sens
+
+    folder = _sensitivity_folder(tmp_path / "striking", ("mass", "com_y", "restitution"), 1)
+    mod = script("plot_sensitivity")
+    result = sens.load_sensitivity(folder / "sensitivity.json")
+    fits = mod.family_fits(result)
+    assert list(fits) == list(sens.FAMILIES)
+    for family, rows in fits.items():
+        for ps, fit, th in rows:
+            if ps.saturated:
+                assert th is None
+            elif fit is not None and th is not None:
+                assert th == pytest.approx(ps.threshold, abs=0.25), (family, ps.name)
+        chosen = [fit for ps, fit, _ in rows if ps.fit.family == family]
+        assert all(f is not None for f in chosen)
+    assert any(not ps.saturated for ps in result.properties)  # the check above is not vacuous
+    out = tmp_path / "families.png"
+    assert mod.main([str(folder), "--families", "--out", str(out)]) == 0 and is_png(out)
+
+
 def test_task_policy_failure_classes(script, capsys):
     mod = script("task_policy_failures")
     from drake_pns.layout import STRIKING as L
