@@ -5,10 +5,17 @@
   warm start's (the expert clone or init_checkpoint), from training_report.json, as a star at 0 PPO steps);
 - exploration: rate of episodes whose estimate is accurate at the end (within the sensitivity
   thresholds, ``accurate_at_end_rate``) and failure rate (exploration/log.jsonl);
-- exploration: per-property RMSE of the estimator, normalised units (``rmse_normalised``).
+- exploration: per-property RMSE of the estimator, normalised units (``rmse_normalised``),
+  with the task-informed thresholds of the run's sensitivity.json dashed (the properties that
+  gate the switch);
+- exploration: the estimator ensemble's loss (``estimator_nll``, mean Gaussian NLL per member
+  over each PPO rollout).
 
-Panels without data are left out. Reads ``<run>/task_policy/{log,eval}.jsonl`` and
-``<run>/exploration/log.jsonl``; a stage folder itself (one holding log.jsonl) also works.
+Panels without data are left out. Reads ``<run>/task_policy/{log,eval}.jsonl``,
+``<run>/exploration/log.jsonl`` and ``<run>/sensitivity/sensitivity.json``; a stage folder
+itself (one holding log.jsonl) also works, and so does a shipped bundle
+(``models/checkpoints/<task>``: ``logs/<stage>/...`` and its sensitivity.json, for bundles
+trained since the pipeline copies the logs there).
 
     python analysis/plot_training_curves.py runs/striking --out training_curves.png
     python analysis/plot_training_curves.py runs/striking runs/edge_pushing --smooth 20
@@ -38,12 +45,25 @@ def load_run(path):
             "eval": read_jsonl(path / "eval.jsonl"),
             "exploration": log if is_exploration else [],
         }
+    logs = path / "logs" if (path / "bundle.json").is_file() else path  # a shipped bundle
+    sensitivity = path / ("sensitivity.json" if logs != path else "sensitivity/sensitivity.json")
     return {
-        "task": read_jsonl(path / "task_policy" / "log.jsonl"),
-        "eval": read_jsonl(path / "task_policy" / "eval.jsonl"),
-        "exploration": read_jsonl(path / "exploration" / "log.jsonl"),
+        "task": read_jsonl(logs / "task_policy" / "log.jsonl"),
+        "eval": read_jsonl(logs / "task_policy" / "eval.jsonl"),
+        "exploration": read_jsonl(logs / "exploration" / "log.jsonl"),
         "warm_start": _warm_start_success(path / "training_report.json"),
+        "thresholds": _thresholds(sensitivity),
     }
+
+
+def _thresholds(path):
+    """{property: task-informed threshold [normalised units]} of a sensitivity.json (the
+    unsaturated properties), {} without the file."""
+    if not path.is_file():
+        return {}
+    from drake_pns.sensitivity import load_sensitivity
+
+    return {ps.name: ps.threshold for ps in load_sensitivity(path).properties if not ps.saturated}
 
 
 def _warm_start_success(report_path):
@@ -71,6 +91,8 @@ def plot_training_curves(runs, out, window=10):
         panels.append("task")
     if any(r["exploration"] for r in runs.values()):
         panels += ["exploration", "rmse"]
+    if any("estimator_nll" in e for r in runs.values() for e in r["exploration"]):
+        panels.append("nll")
     if not panels:
         raise ValueError("no training log in any run")
     fig = Figure(figsize=(5.0 * len(panels), 3.6))
@@ -105,16 +127,23 @@ def plot_training_curves(runs, out, window=10):
                 x, y = series(run["exploration"], f"rmse_normalised.{name}")
                 pc, ls = (c, styles[j % 4]) if multi else (colours(j % 10), "-")
                 ax.plot(x, smooth(y, window), ls, color=pc, label=f"{tag}{name}")
+                if name in run.get("thresholds", {}):
+                    ax.axhline(run["thresholds"][name], ls=(0, (4, 3)), lw=1, color=pc, alpha=0.8)
+            if "nll" in axes:
+                x, y = series(run["exploration"], "estimator_nll")
+                if x:
+                    axes["nll"].plot(x, smooth(y, window), color=c, label=f"{tag}estimator NLL")
     titles = {
         "task": ("task policy", "success rate"),
         "exploration": ("exploration episodes", "rate"),
-        "rmse": ("estimator RMSE", "RMSE [normalised units]"),
+        "rmse": ("estimator RMSE (dashed: task-informed thresholds)", "RMSE [normalised units]"),
+        "nll": ("estimator loss", "Gaussian NLL per member"),
     }
     for key, ax in axes.items():
         ax.set_title(titles[key][0])
         ax.set_xlabel("environment steps")
         ax.set_ylabel(titles[key][1])
-        if key != "rmse":
+        if key not in ("rmse", "nll"):
             ax.set_ylim(-0.03, 1.03)
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)

@@ -119,6 +119,42 @@ def test_training_curves_from_task_and_exploration_logs(tmp_path, script):
     assert mod.main([str(tmp_path / "empty"), "--out", str(tmp_path / "none.png")]) == 2
 
 
+def test_training_curves_draw_thresholds_and_read_a_bundles_logs(tmp_path, script):
+    """The RMSE panel's dashed lines are the run's task-informed thresholds (unsaturated
+    properties only); a shipped bundle's logs/ and sensitivity.json stand for the run folder's."""
+    import shutil
+
+    from drake_pns.sensitivity import load_sensitivity
+
+    mod = script("plot_training_curves")
+    sens_dir = _sensitivity_folder(tmp_path / "sensitivity", ("mass", "com_y", "restitution"), 1)
+    expected = {ps.name: ps.threshold for ps in load_sensitivity(sens_dir / "sensitivity.json").properties}
+    expected = {k: v for k, v in expected.items() if v < 1.0}
+    assert expected  # some property has a threshold, so the comparison below says something
+    log = [
+        {
+            "update": u,
+            "env_steps": 8192 * u,
+            "failure_rate": 0.1,
+            "accurate_at_end_rate": 0.2,
+            "estimator_nll": -u,
+        }
+        for u in range(1, 4)
+    ]
+    run = tmp_path / "run"
+    write_jsonl(run / "exploration" / "log.jsonl", log)
+    shutil.copytree(sens_dir, run / "sensitivity")
+    assert mod.load_run(run)["thresholds"] == pytest.approx(expected)
+    bundle = tmp_path / "bundle"
+    write_jsonl(bundle / "logs" / "exploration" / "log.jsonl", log)
+    shutil.copyfile(sens_dir / "sensitivity.json", bundle / "sensitivity.json")
+    (bundle / "bundle.json").write_text("{}")
+    loaded = mod.load_run(bundle)
+    assert loaded["exploration"] == log and loaded["thresholds"] == pytest.approx(expected)
+    out = tmp_path / "bundle.png"
+    assert mod.main([str(bundle), "--out", str(out)]) == 0 and is_png(out)
+
+
 def test_smoothing_is_a_trailing_mean(script):
     mod = script("plot_training_curves")
     np.testing.assert_allclose(mod.smooth([1.0, 3.0, 5.0, 7.0], 2), [1.0, 2.0, 4.0, 6.0])

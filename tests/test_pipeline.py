@@ -86,6 +86,10 @@ def test_every_stage_resume_and_deploy_folder(tmp_path, half_succeed):
     with pytest.raises(BundleError, match="gates no property"):
         load_bundle(tmp_path / "deploy", "striking")
     gate_dynamic_friction(tmp_path / "deploy")
+    # the training logs travel with the bundle, identical to the run's
+    for stage, name in (("task_policy", "log.jsonl"), ("exploration", "log.jsonl")):
+        shipped = tmp_path / "deploy" / "logs" / stage / name
+        assert shipped.read_bytes() == (tmp_path / stage / name).read_bytes() and shipped.stat().st_size > 0
     bundle = load_bundle(tmp_path / "deploy", "striking")
     assert bundle.uncertainty_thresholds.shape == (6,) and np.all(bundle.uncertainty_thresholds > 0)
     assert bundle.time_cap_s == 0.5 and len(bundle.estimator.members) == 2

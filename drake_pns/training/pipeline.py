@@ -443,6 +443,10 @@ def _uncertainty_thresholds(cfg, run_dir, bundle, records, success):
     return compute_thresholds(names, unc, success, bundle.estimator_id, q=cfg.thresholds.q, relevant=relevant)
 
 
+DEPLOY_LOGS = (("task_policy", "log.jsonl"), ("task_policy", "eval.jsonl"), ("exploration", "log.jsonl"))
+"""(stage folder, file) of the training logs assemble_deploy copies to deploy/logs/<stage>/."""
+
+
 def assemble_deploy(cfg, run_dir):
     """Copy the chosen checkpoints and files into run_dir/deploy (drake_pns.bundle layout)."""
     deploy = Path(run_dir) / "deploy"
@@ -460,6 +464,13 @@ def assemble_deploy(cfg, run_dir):
         else:
             shutil.copyfile(src, deploy / FILES[key])
     shutil.copyfile(run_dir / "sensitivity" / "sensitivity.png", deploy / "sensitivity.png")
+    # The training logs travel with the bundle (small JSON lines), so its training curves can
+    # be drawn after the run folder is gone (analysis/plot_training_curves.py reads a bundle).
+    for stage, name in DEPLOY_LOGS:
+        src = run_dir / stage / name
+        if src.is_file():
+            (deploy / "logs" / stage).mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src, deploy / "logs" / stage / name)
     dump_config(cfg, deploy / "config.yaml")
     save_bundle_manifest(
         deploy, cfg.task, cfg.time_cap_s, cfg.thresholds.min_exploration_time_s, physics=cfg.physics
