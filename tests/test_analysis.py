@@ -381,3 +381,30 @@ def test_strike_feasibility_counts_every_object_once(tmp_path, script, capsys):
     assert sum(b["objects"] for b in out["by_dynamic_friction"].values()) == 2
     edge = ANALYSIS.parent / "models" / "checkpoints" / "edge_pushing" / "config.yaml"
     assert mod.main(["--config", str(edge), "--slide-model", str(model)]) == 2
+
+
+def test_threshold_percentile_sweep_on_the_shipped_bundle(script):
+    """A lower percentile gives thresholds no larger for every gated property, and each q's
+    one-shot summary carries the switch's reasons; bad --q values are refused."""
+    mod = script("threshold_percentile")
+    folder = ANALYSIS.parent / "models" / "checkpoints" / "striking"
+    out = mod.sweep(
+        folder,
+        "striking",
+        [90.0, 40.0],
+        episodes=3,
+        seed=5,
+        workers=1,
+        forced_episodes=12,
+        log=lambda m: None,
+    )
+    high, low = out["by_q"]["90.0"], out["by_q"]["40.0"]
+    assert set(high["thresholds"]) == set(out["shipped_thresholds"]) == {"dynamic_friction", "com_y"}
+    assert all(low["thresholds"][n] <= high["thresholds"][n] for n in high["thresholds"])
+    assert any(low["thresholds"][n] < high["thresholds"][n] for n in high["thresholds"])
+    for row in (high, low):
+        assert sum(row["switch_decided_by"].values()) == 3 and 0.0 <= row["success_rate"] <= 1.0
+    with pytest.raises(SystemExit):
+        mod.main(["--q", "90,abc"])
+    with pytest.raises(SystemExit):
+        mod.main(["--q", "0"])
