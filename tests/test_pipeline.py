@@ -86,6 +86,15 @@ def test_every_stage_resume_and_deploy_folder(tmp_path, half_succeed):
     with pytest.raises(BundleError, match="gates no property"):
         load_bundle(tmp_path / "deploy", "striking")
     gate_dynamic_friction(tmp_path / "deploy")
+    # where each learning stage's time went: rollouts and updates within its wall-clock
+    for stage in ("task_policy", "exploration"):
+        r = report[stage]
+        assert (
+            0.0 < r["rollout_s"]
+            and 0.0 < r["update_s"]
+            and r["rollout_s"] + r["update_s"] <= r["wall_s"] + 0.2
+        )
+        assert r["update_share"] == pytest.approx(r["update_s"] / r["wall_s"], abs=0.01)
     # the training logs travel with the bundle, identical to the run's
     for stage, name in (("task_policy", "log.jsonl"), ("exploration", "log.jsonl")):
         shipped = tmp_path / "deploy" / "logs" / stage / name

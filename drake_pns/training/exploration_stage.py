@@ -45,7 +45,7 @@ from drake_pns.learning.ppo import PPOConfig, ppo_update
 from drake_pns.learning.rollout import RolloutBuffer, normalized_properties, sample_action
 from drake_pns.properties import property_set
 from drake_pns.tasks import EXPLORATION_STEPS, get_task
-from drake_pns.training.logs import StageLog, prepare_run_dir
+from drake_pns.training.logs import StageLog, prepare_run_dir, time_shares
 
 
 @dataclass(frozen=True)
@@ -149,6 +149,10 @@ class _State:
     refit_env_steps: int = 0
     refit: dict = field(default_factory=dict)
     """The estimator refit's measurements (held-out RMSE before and after), once done."""
+    rollout_s: float = 0.0
+    """PPO's rollouts so far [s]."""
+    update_s: float = 0.0
+    """PPO's updates, the estimator's passes over each rollout and the probe replay so far [s]."""
 
 
 @dataclass
@@ -297,6 +301,7 @@ def train_exploration(
         "refit_env_steps": state.refit_env_steps,
         "refit": state.refit,
         "wall_s": state.wall_s,
+        **time_shares(state),
         "updates": state.update,
     }
 
@@ -357,6 +362,7 @@ def _train_ppo(env, run, logger, progress):
         h0, e0 = run.policy.detach_hidden(online.hidden), online.est_pre  # the states before the rollout
         rollout, counts = _rollout(env, run, online)
         rollout_s = time.perf_counter() - t0
+        t1 = time.perf_counter()
         stats = _ppo_step(run, rollout, h0)
         est_loss = train_estimator_on_rollout(
             run.estimator,
@@ -367,6 +373,9 @@ def _train_ppo(env, run, logger, progress):
             config.estimator_minibatch_envs,
         )
         _replay_probes(run, probe_chunks)
+        update_s = time.perf_counter() - t1
+        state.rollout_s += rollout_s
+        state.update_s += update_s
         state.update += 1
         state.env_steps += config.rollout_steps * env.num_envs
         state.wall_s = time.perf_counter() - start
@@ -376,6 +385,7 @@ def _train_ppo(env, run, logger, progress):
             "env_steps": state.env_steps,
             "wall_s": round(state.wall_s, 1),
             "rollout_s": round(rollout_s, 2),
+            "update_s": round(update_s, 2),
             "episodes": counts.episodes,
             "failure_rate": counts.failures / max(counts.episodes, 1),
             "accurate_at_end_rate": counts.accurate_end / max(counts.episodes, 1),

@@ -91,3 +91,15 @@ class StageLog:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def time_shares(state):
+    """Where a stage's wall-clock went (training_report.json keys): rollout_s and update_s [s]
+    (PPO's rollouts and its updates, estimator passes included where a stage has them) and
+    update_share (update_s over the stage's wall_s: the learner's share, the throughput issue's
+    "at most 30 %"); the rest is warm starts, evaluations and checkpoints."""
+    return {
+        "rollout_s": round(state.rollout_s, 3),
+        "update_s": round(state.update_s, 3),
+        "update_share": round(state.update_s / state.wall_s, 3) if state.wall_s > 0 else None,
+    }

@@ -283,7 +283,15 @@ def _stage_task_policy(cfg, run_dir, *, resume, log, workers, progress):
         "wall_s": summary["wall_s"],
         **{
             k: summary[k]
-            for k in ("warm_start_eval_success", "best_eval_success", "best_update", "eval_curve")
+            for k in (
+                "rollout_s",
+                "update_s",
+                "update_share",
+                "warm_start_eval_success",
+                "best_eval_success",
+                "best_update",
+                "eval_curve",
+            )
         },
         "outputs": [str(out / "best.pt")],
     }
@@ -348,6 +356,7 @@ def _stage_exploration(cfg, run_dir, *, resume, log, workers, progress):
         "warm_start": summary["warm_start"],
         "refit_env_steps": int(summary["refit_env_steps"]),
         "refit": summary["refit"],
+        **{k: summary[k] for k in ("rollout_s", "update_s", "update_share")},
         "outputs": [str(out / "exploration_policy.pt"), str(out / "estimator.pt")],
     }
 

@@ -58,7 +58,7 @@ from drake_pns.learning.ppo import PPOConfig, ppo_update
 from drake_pns.learning.rollout import RolloutBuffer, normalized_properties, sample_action
 from drake_pns.properties import property_set
 from drake_pns.tasks import STRIKING, get_task
-from drake_pns.training.logs import StageLog, prepare_run_dir
+from drake_pns.training.logs import StageLog, prepare_run_dir, time_shares
 
 
 @dataclass(frozen=True)
@@ -182,6 +182,8 @@ class _State:
     history: list = field(default_factory=list)
     warm_start: dict = None  # the expert warm start's report once it has run
     warm_start_env_steps: int = 0
+    rollout_s: float = 0.0  # PPO's rollouts so far [s]
+    update_s: float = 0.0  # PPO's updates so far [s]
 
 
 def cartpole_task_policy_config(**overrides):
@@ -357,6 +359,7 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
         "warm_start_env_steps": state.warm_start_env_steps,
         "warm_start": state.warm_start,
         "wall_s": state.wall_s,
+        **time_shares(state),
         "updates": state.update,
         **eval_summary(state),
     }
@@ -439,8 +442,13 @@ def _train_ppo(env, run, logger, progress, log, num_workers):
     start = time.perf_counter() - state.wall_s
     while state.env_steps < config.total_env_steps:
         h0 = carry.hidden  # a recurrent policy's memory before the rollout (None otherwise)
+        t0 = time.perf_counter()
         rollout, (successes, episodes) = _rollout(env, run, carry)
+        t1 = time.perf_counter()
         stats = _ppo_step(run, rollout, h0)
+        rollout_s, update_s = t1 - t0, time.perf_counter() - t1
+        state.rollout_s += rollout_s
+        state.update_s += update_s
         state.update += 1
         state.env_steps += config.rollout_steps * env.num_envs
         state.wall_s = time.perf_counter() - start
@@ -449,6 +457,8 @@ def _train_ppo(env, run, logger, progress, log, num_workers):
             "update": state.update,
             "env_steps": state.env_steps,
             "wall_s": round(state.wall_s, 1),
+            "rollout_s": round(rollout_s, 2),
+            "update_s": round(update_s, 2),
             "episodes": episodes,
             "success_rate_window": sum(s for s, _ in window) / max(1, sum(e for _, e in window)),
             "mean_reward": float(rollout.data["rewards"].mean()),
