@@ -61,7 +61,7 @@ def test_preset_resolves_to_the_replace_chain_it_replaced(task):
     # (4 then, 0 = by the scene now) and, for Striking since its free-puck run, the PPO budget
     # (1.5 M then) and the switch floor (1.0 s then; the paper's rule now), and since session 6
     # the task episodes started from probed scenes (none then); Edge Pushing's since its free-box
-    # run (2026-12-21), below.
+    # run (2026-12-21) and its thresholds' percentile (q 70), below.
     old = load_config(PipelineConfig, DATA / f"for_task_{task}.yaml")
     preset = PipelineConfig.for_task(task)
     tp, ex = preset.task_policy, preset.exploration
@@ -93,6 +93,9 @@ def test_preset_resolves_to_the_replace_chain_it_replaced(task):
             reward_scale=1.0,
             refit_episodes=0,
         )
+        # the uncertainty thresholds' percentile, 70 since the same day (docs/EXPERIMENTS.md session 9)
+        assert preset.thresholds.q == 70.0
+        preset = replace(preset, thresholds=replace(preset.thresholds, q=90.0))
     preset = replace(
         preset,
         physics=PhysicsConfig(),

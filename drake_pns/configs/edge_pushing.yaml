@@ -59,3 +59,12 @@ exploration:
     desired_kl: 0.005
     # Learning-rate cap of the adaptive schedule, for the same reason.
     max_learning_rate: 0.0003
+thresholds:
+  # The 70th percentile, not the default 90th, of the uncertainty at a forced switch over the
+  # successful episodes: at 90 the threshold lands at the prior's spread (0.55), because nine
+  # in ten boxes succeed whatever the estimate, and the box is never explored. Measured on the
+  # tuning seed 31337 (analysis/threshold_percentile.py, docs/EXPERIMENTS.md session 9): q 90 /
+  # 70 / 50 / 30 give success 0.87 / 0.88 / 0.87 / 0.87, exploration success 0.53 / 1.00 / 1.00
+  # / 1.00, exploration 0.19 / 0.60 / 0.89 / 1.51 s, switches by uncertainty 300 / 292 / 255 /
+  # 155 of 300; 70 is the largest q whose estimate meets the task-informed threshold.
+  q: 70.0

@@ -159,6 +159,6 @@ exploration:
 thresholds:
   episodes: 300
   seed: 4242
-  q: 90.0
+  q: 70.0
   min_switch_step: 0
   min_exploration_time_s: 0.0
