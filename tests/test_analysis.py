@@ -408,3 +408,17 @@ def test_threshold_percentile_sweep_on_the_shipped_bundle(script):
         mod.main(["--q", "90,abc"])
     with pytest.raises(SystemExit):
         mod.main(["--q", "0"])
+
+
+def test_poke_contact_speed_ratio(script):
+    """About 1 when the tip carries the object, above 1 when the contact launches it, nan when
+    the object never moves."""
+    mod = script("poke_compare")
+    tip = np.stack([np.arange(8) * 0.01, np.zeros(8)], axis=1)
+    carried = tip.copy()
+    carried[:4] = carried[3]  # at rest until the tip reaches it at step 3, then moves with it
+    np.testing.assert_allclose(mod.contact_speed_ratio(tip, carried), 1.0)
+    launched = carried.copy()
+    launched[4:, 0] = carried[3, 0] + 0.015 * np.arange(1, 5)
+    assert mod.contact_speed_ratio(tip, launched) == pytest.approx(1.5)
+    assert np.isnan(mod.contact_speed_ratio(tip, np.zeros_like(tip)))
