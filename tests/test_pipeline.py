@@ -94,7 +94,12 @@ def test_every_stage_resume_and_deploy_folder(tmp_path, half_succeed):
             and 0.0 < r["update_s"]
             and r["rollout_s"] + r["update_s"] <= r["wall_s"] + 0.2
         )
-        assert r["update_share"] == pytest.approx(r["update_s"] / r["wall_s"], abs=0.01)
+        # the report rounds wall_s to 0.1 s; update_share comes from the unrounded time
+        assert (
+            r["update_s"] / (r["wall_s"] + 0.05) - 1e-3
+            <= r["update_share"]
+            <= r["update_s"] / max(r["wall_s"] - 0.05, 1e-3) + 1e-3
+        )
     # the training logs travel with the bundle, identical to the run's
     for stage, name in (("task_policy", "log.jsonl"), ("exploration", "log.jsonl")):
         shipped = tmp_path / "deploy" / "logs" / stage / name
