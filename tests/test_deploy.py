@@ -485,3 +485,21 @@ def test_diverged_simulation_is_a_flagged_failure(deployed):
         deployed.simulator = real
     assert result["diverged"] and result["failure"] and not result["success"]
     assert result["terminated_by"] == "diverged" and "non-finite" in result["error"]
+
+
+@pytest.mark.parametrize("task", ["striking", "edge_pushing"])
+def test_the_deployed_arm_starts_in_the_posture_the_arm_calibration_measures(task):
+    """The deployed diagram's start joint angles are pns calibrate arm's (one definition:
+    iiwa.start_joint_angles), inside the data sheet's joint range with a margin. Seeded from
+    nominal_guess alone, the overhead Edge arm started with joint 1 at its limit."""
+    from drake_pns.scene.arm_calibration import ArmRig
+    from drake_pns.scene.iiwa import IIWA_Q_LOWER, IIWA_Q_UPPER
+    from drake_pns.tasks import get_task
+
+    deployed = BuildDeployedDiagram(task, untrained_bundle(task))
+    rig = ArmRig(task)
+    np.testing.assert_allclose(
+        deployed.q_start, rig.start_angles(get_task(task).layout.pusher_start), atol=1e-6
+    )
+    q = deployed.q_start
+    assert np.max(np.where(q >= 0, q / IIWA_Q_UPPER, q / IIWA_Q_LOWER)) < 0.9

@@ -45,7 +45,7 @@ from drake_pns.envs import task_rules
 from drake_pns.scene.apply import ApplyObjectProperties
 from drake_pns.scene.frames import yaw_of
 from drake_pns.scene.hifi import HIFI_TIME_STEP
-from drake_pns.scene.iiwa import SolveTipIK, controller_handles, iiwa_base_pose, nominal_guess
+from drake_pns.scene.iiwa import iiwa_base_pose, start_joint_angles
 from drake_pns.scene.iiwa_scene import AddIiwaScene
 from drake_pns.tasks import get_task
 
@@ -197,16 +197,9 @@ def BuildDeployedDiagram(task, bundle, *, meshcat=None, scene_config=None, seed=
 
 
 def _start_joint_angles(scene, L):
-    """IK for the tip at the layout's pusher start, at the command path's tip height."""
-    d = scene.diff_ik
-    p = [*L.pusher_start, d.tip_height]
-    return SolveTipIK(
-        d.controller_plant,
-        d.controller_plant.CreateDefaultContext(),
-        controller_handles(d),
-        p,
-        nominal_guess(d.iiwa.X_WBase, L.pusher_start),
-    )
+    """The arm's start posture: the tip at the layout's pusher start (iiwa.start_joint_angles,
+    the posture `pns calibrate arm` measures)."""
+    return start_joint_angles(scene.diff_ik, L.pusher_start)
 
 
 def _true_state(deployed):

@@ -80,17 +80,10 @@ class ArmRig:
         self.root = self.simulator.get_mutable_context()
         self.plant_ctx = self.plant.GetMyContextFromRoot(self.root)
         self.tip_ctx = self.diffik.tip_pose.GetMyContextFromRoot(self.root)
-        self._q_guess = self.diffik.q_nominal
 
     def start_angles(self, p_xy):
-        cp = self.diffik.controller_plant
-        return iiwa.SolveTipIK(
-            cp,
-            cp.CreateDefaultContext(),
-            iiwa.controller_handles(self.diffik),
-            [p_xy[0], p_xy[1], self.diffik.tip_height],
-            self._q_guess,
-        )
+        """The deployed diagram's start posture for a tip at p_xy (iiwa.start_joint_angles)."""
+        return iiwa.start_joint_angles(self.diffik, p_xy)
 
     def run(self, p_start, v_cmd, hold_s, rest_s=0.3):
         """Trace of one run: arrays t [s], v_cmd (N, 2), p_des (N, 2), p_tip (N, 3), v_tip (N, 2)

@@ -624,6 +624,22 @@ def nominal_guess(X_WBase, p_W_xy):
     return q
 
 
+def start_joint_angles(diffik, p_xy):
+    """Arm joint angles [rad] with the tip at table point p_xy [m] (the command path's tip height,
+    rod down), seeded by the diff IK's joint-centering target q_nominal: where the deployed
+    diagram starts an episode and where `pns calibrate arm` starts its runs (one definition, so
+    arm_response.json measures the posture the deployed arm is in). A seed from nominal_guess
+    alone put the overhead Edge arm's joint 1 at its limit (-2.967 rad), which changed how it
+    meets the box (docs/RESULTS.md, 2026-12-21 session 6)."""
+    return SolveTipIK(
+        diffik.controller_plant,
+        diffik.controller_plant.CreateDefaultContext(),
+        controller_handles(diffik),
+        [p_xy[0], p_xy[1], diffik.tip_height],
+        diffik.q_nominal,
+    )
+
+
 def BuildArmOnlyDiagram(
     X_WBase,
     *,
