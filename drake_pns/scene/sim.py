@@ -183,8 +183,8 @@ class Slot:
 
     # -- readings (this copy's table coordinates) ---------------------------------------------
     # A free body's readings come from the state vector, not from EvalBodyPoseInWorld and
-    # friends: the same numbers (tests/test_scene.py) at a fraction of the pybind calls' cost,
-    # which was a tenth of a training step (docs/EXPERIMENTS.md, session 9).
+    # friends: the same numbers (tests/test_free_object.py) at a fraction of the pybind calls'
+    # cost, which was a tenth of a training step (docs/EXPERIMENTS.md, session 9).
     def object_pose(self):
         """(x, y, yaw) [m, m, rad] of the object body origin (the geometric centre)."""
         x = self.group.state()
