@@ -31,24 +31,12 @@ KEYS = (
 
 def forced_switch_data(bundle, cfg, workers, episodes=None):
     """(uncertainties (E, P) at the forced switch, success (E,)) of the pipeline's stage-4
-    episodes for this bundle (ThresholdConfig's count, seed and switch-step draws)."""
-    from drake_pns.evaluation import run_episodes
-    from drake_pns.tasks import get_task
+    episodes for this bundle (pipeline.forced_switch_episodes; `episodes` fewer of them)."""
+    from drake_pns.training.pipeline import forced_switch_episodes
 
-    tc = cfg.thresholds
-    n = episodes or tc.episodes
-    cap = get_task(cfg.task).control_steps(cfg.time_cap_s)
-    steps = np.random.default_rng([tc.seed, cfg.seed]).integers(
-        tc.min_switch_step, cap + 1, size=tc.episodes
-    )[:n]
-    records = run_episodes(
-        bundle,
-        episodes=n,
-        seed=tc.seed + cfg.seed,
-        switch_steps=steps,
-        workers=workers,
-        task_horizon_steps=cfg.task_policy.vec.env.horizon_steps,
-    )
+    if episodes:
+        cfg = replace(cfg, thresholds=replace(cfg.thresholds, episodes=episodes))
+    _, records = forced_switch_episodes(cfg, bundle, workers)
     return np.array([r.uncertainty_normalised for r in records]), np.array([r.success for r in records])
 
 

@@ -367,7 +367,7 @@ def _stage_thresholds(cfg, run_dir, *, resume, log, workers, progress):
 
     pset = property_set(cfg.task)
     bundle = _trained_bundle(cfg, run_dir)
-    switch_steps, records = _forced_switch_episodes(cfg, bundle, workers, progress)
+    switch_steps, records = forced_switch_episodes(cfg, bundle, workers, progress)
     success = np.array([r.success for r in records])
     if not success.any():
         raise PipelineError(
@@ -418,7 +418,7 @@ def _trained_bundle(cfg, run_dir):
     )
 
 
-def _forced_switch_episodes(cfg, bundle, workers, progress):
+def forced_switch_episodes(cfg, bundle, workers, progress=None):
     """ThresholdConfig.episodes one-shot episodes, each switching at a step drawn uniformly from
     [min_switch_step, time cap] -> (switch steps, episode records)."""
     from drake_pns.evaluation import run_episodes
