@@ -20,6 +20,7 @@ uni-modal functions fitted"); the family the file chose is marked with a star.
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 import matplotlib
@@ -85,24 +86,24 @@ def plot_overlay(results, out):
 
 def family_fits(result):
     """{family: [(PropertySensitivity, UnimodalFit or None, threshold or None)]}: each family
-    fitted to each property's data (None where it does not converge); the threshold of that
-    fit at the file's p, None for a property the file found saturated (no significant decline:
-    no family gives it a threshold) or whose crossing lies beyond the measured errors."""
+    fitted to each property's data by the analysis' own rule (sens.sensitivity_thresholds with
+    that family alone, at the file's p and eps_max): None where it does not converge, and no
+    threshold where that rule finds the property saturated (no significant decline, or a
+    crossing beyond the measured errors)."""
     out = {}
     for family in sens.FAMILIES:
         rows = []
         for ps in result.properties:
-            d = ps.data
             try:
-                fit = sens.fit_unimodal(d.levels, d.success_rate, family, d.trials, upper=result.eps_max)
-            except (RuntimeError, ValueError):
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # the saturation notes of the analysis itself
+                    (fitted,) = sens.sensitivity_thresholds(
+                        [ps.data], p=result.p, families=(family,), eps_max=result.eps_max
+                    ).properties
+            except RuntimeError:  # the family does not converge on this data
                 rows.append((ps, None, None))
                 continue
-            th = None
-            if not ps.saturated:
-                t = sens.threshold(fit, result.p, result.eps_max)
-                th = None if t.saturated or t.value > float(d.levels.max()) else t.value
-            rows.append((ps, fit, th))
+            rows.append((ps, fitted.fit, None if fitted.saturated else fitted.threshold))
         out[family] = rows
     return out
 
