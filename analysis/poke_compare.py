@@ -33,16 +33,13 @@ def contact_speed_ratio(tip, obj, moved=1e-3):
     return float(np.linalg.norm(obj[c + 2] - obj[c]) / tip_d) if tip_d > 1e-6 else float("nan")
 
 
-def _simulated(bundle, props, steps, fidelity, seed):
-    """(tip (K+1, 2), object (K+1, 2), estimates (K, P)) of the explorer in a ManipulationEnv."""
+def _simulated(env, bundle, props, steps, seed):
+    """(tip (K+1, 2), object (K+1, 2), estimates (K, P)) of the explorer in `env` (a
+    ManipulationEnv, reset here)."""
     import torch
 
-    from drake_pns.envs.drake_env import ManipulationEnv
-    from drake_pns.evaluation import _estimate, _t, episode_env_config
+    from drake_pns.evaluation import _estimate, _t
 
-    env = ManipulationEnv(
-        episode_env_config(bundle.task, bundle.time_cap_s, 0, bundle.physics), fidelity=fidelity
-    )
     obs = env.reset(np.random.default_rng(seed), props)
     hidden, state = bundle.exploration_policy.initial_hidden(1), bundle.estimator.initial_state(1)
     tip, obj, est = [env.sim.pusher_xy().copy()], [env.sim.object_pose()[:2].copy()], []
@@ -60,11 +57,15 @@ def _simulated(bundle, props, steps, fidelity, seed):
 def compare(bundle, objects, steps, seed=99, log=print):
     """{summary: per world means, per_object: rows} over `objects` objects, `steps` steps."""
     from drake_pns.deploy.diagram import BuildDeployedDiagram, run_episode
+    from drake_pns.envs.drake_env import ManipulationEnv
+    from drake_pns.evaluation import episode_env_config
     from drake_pns.properties import property_set
 
     pset = property_set(bundle.task)
     mu = pset.index("dynamic_friction")
     deployed = BuildDeployedDiagram(bundle.task, bundle)
+    env_config = episode_env_config(bundle.task, bundle.time_cap_s, 0, bundle.physics)
+    envs = {w: ManipulationEnv(env_config, fidelity=w) for w in WORLDS if w != "iiwa"}  # built once
     rows = []
     for i in range(objects):
         props = pset.sample(np.random.default_rng([seed, i]))
@@ -81,7 +82,7 @@ def compare(bundle, objects, steps, seed=99, log=print):
                 est = np.array([pset.normalize(e) for e in lg["estimate"][:n]])
                 tip, obj = lg["pusher_xy"][: n + 1], lg["object_xy"][: n + 1]
             else:
-                tip, obj, est = _simulated(bundle, props, steps, world, i)
+                tip, obj, est = _simulated(envs[world], bundle, props, steps, i)
             row[world] = {
                 "steps": int(len(est)),
                 "tip_path_m": float(np.linalg.norm(np.diff(tip, axis=0), axis=1).sum()),
