@@ -75,3 +75,27 @@ def test_planar_pusher_matches_radius_length_and_clearance():
 def test_iiwa_pusher_rod_has_the_pusher_radius():
     geometry, _ = _collision("iiwa14_pusher.sdf", "pusher")
     assert _cylinder(geometry)[0] == pytest.approx(layout.PUSHER_RADIUS)
+
+
+def test_no_model_comes_from_outside_models_dir():
+    """Every model the library parses lives in models/ (the brief: nothing from the drake wheel or
+    a download); a `package://` URL other than our own would load a model written elsewhere."""
+    library = Path(__file__).resolve().parents[1] / "drake_pns"
+    urls = {
+        (path.name, url)
+        for path in library.rglob("*.py")
+        for url in re.findall(r"package://([A-Za-z0-9_]+)/", path.read_text())
+    }
+    assert {url for _, url in urls} <= {"drake_pns"}, sorted(urls)
+    text = (MODELS / "cartpole.sdf").read_text()
+    assert "CartSlider" in text and "PolePin" in text
+
+
+def test_cartpole_pole_is_a_point_mass_half_a_metre_from_its_pin():
+    from drake_pns.scene.cartpole import POLE_LENGTH
+
+    pin = _floats(
+        [j for j in _model("cartpole.sdf").iter("joint") if j.get("name") == "PolePin"][0].find("pose").text
+    )
+    assert pin[:3] == [0.0, 0.0, POLE_LENGTH]
+    assert _floats(_link("cartpole.sdf", "Pole").find("pose").text)[:3] == [0.0, 0.0, -POLE_LENGTH]

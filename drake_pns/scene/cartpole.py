@@ -1,10 +1,11 @@
-"""The CartPole scene: Drake's own cart-pole model plus per-episode physical properties.
+"""The CartPole scene: the project's cart-pole model plus per-episode physical properties.
 Drake only (never torch).
 
-Model: ``package://drake/examples/multibody/cart_pole/cart_pole.sdf`` ships inside the drake
-wheel and loads offline. A cart (prismatic joint ``CartSlider`` along world x, actuated) carries a
-pole (revolute joint ``PolePin`` about -y) modelled as a point mass at ``POLE_LENGTH`` = 0.5 m
-from the pin; the rod itself is massless. Default masses: cart 10 kg, pole 1 kg.
+Model: ``models/cartpole.sdf`` (written for this project; same dynamics as the textbook
+cart-pole Drake's examples use, checked to 1e-8 rad over 1 s). A cart (prismatic joint
+``CartSlider`` along world x, actuated) carries a pole (revolute joint ``PolePin`` about -y)
+modelled as a point mass at ``POLE_LENGTH`` = 0.5 m from the pin; the rod itself is massless.
+Default masses: cart 10 kg, pole 1 kg.
 
 Angle convention (the only place it is defined): Drake's joint angle ``theta`` is 0 with the pole
 hanging DOWN. The environment uses the angle from UPRIGHT, ``phi = wrap(theta - pi)`` in
@@ -30,10 +31,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 
-CARTPOLE_SDF_URL = "package://drake/examples/multibody/cart_pole/cart_pole.sdf"
+from drake_pns.scene.models import CARTPOLE, AddModel, MakeParser
+
 CARTPOLE_TIME_STEP = 1.0 / 240.0  # [s] discrete plant step; 4 per 1/60 s control step
 POLE_LENGTH = 0.5  # [m] pin to point mass, from the SDF
 
@@ -63,7 +64,7 @@ def AddCartPole(builder, *, time_step=CARTPOLE_TIME_STEP):
         use_sampled_output_ports=False,  # ~20 % faster steps; we read state, not sampled ports
     )
     plant, scene_graph = AddMultibodyPlant(config, builder)
-    (model,) = Parser(plant).AddModelsFromUrl(CARTPOLE_SDF_URL)
+    model = AddModel(MakeParser(plant), CARTPOLE)
     plant.Finalize()
     return CartPoleHandles(
         plant=plant,

@@ -14,6 +14,7 @@ PUCK = layout.PUCK.model_file
 BOX = layout.BOX.model_file
 PLANAR_PUSHER = "planar_pusher.sdf"
 IIWA = "iiwa14_pusher.sdf"
+CARTPOLE = "cartpole.sdf"
 
 
 class ModelFileError(FileNotFoundError):
