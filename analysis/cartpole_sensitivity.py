@@ -9,6 +9,14 @@ compute the thresholds. Writes
     <out>/config.yaml        the resolved TaskPolicyConfig
     <out>/report.json        env steps, wall-clock s, held-out success, thresholds, date, machine
 
+`--policy lqr` runs the same checks and sweep on the privileged model-based controller
+(drake_pns.envs.cartpole_lqr: a discrete LQR designed from its property input) instead of a
+trained network: no training, no checkpoint; <out> (default models/checkpoints/cartpole/lqr)
+gets sensitivity.json, sensitivity.png and report.json, the report naming the controller's
+weights. Why both: the PPO policy ignores its property inputs (see the report's ablation),
+so its sweep is flat whatever the properties do; the LQR shows what they do to a controller
+that uses them.
+
 The report also holds an input ablation: held-out success with every property input replaced
 at once (mid-range, mirrored); it tells whether the task needs the properties at all.
 
@@ -17,6 +25,7 @@ script again resumes it from last.pt (a larger --total-steps trains on). `pns se
 cartpole --checkpoint <run-dir>/task_policy/best.pt` re-runs the sweep alone.
 
     python analysis/cartpole_sensitivity.py                        # defaults: 1 M steps, ~20 min on 2 cores
+    python analysis/cartpole_sensitivity.py --policy lqr                     # ~5 min, no training
     python analysis/cartpole_sensitivity.py --total-steps 20000 --episodes-per-level 2 \\
         --run-dir /tmp/cp --out /tmp/cp/out                        # a one-minute trial
 """
@@ -38,7 +47,17 @@ def parse_args(argv):
     ap.add_argument(
         "--run-dir", default="runs/cartpole", help="training run folder (task policy in task_policy/)"
     )
-    ap.add_argument("--out", default="models/checkpoints/cartpole", help="folder for the released artefacts")
+    ap.add_argument(
+        "--policy",
+        choices=("ppo", "lqr"),
+        default="ppo",
+        help="ppo: train the task policy network; lqr: the model-based privileged controller",
+    )
+    ap.add_argument(
+        "--out",
+        default="",
+        help="folder for the released artefacts (default models/checkpoints/cartpole[/lqr])",
+    )
     ap.add_argument(
         "--total-steps", type=int, default=0, help="task-policy env-step budget (0: the config's)"
     )
@@ -87,6 +106,7 @@ class _ReplacedProperties:
 
     def __init__(self, policy, fn):
         self.policy, self.fn = policy, fn
+        self.recurrent = policy.recurrent
 
     def act(self, obs_stack, props, goal, deterministic=False):
         return self.policy.act(obs_stack, self.fn(props), goal, deterministic=deterministic)
@@ -157,18 +177,43 @@ def main(argv=None):
         ),
         **({"total_env_steps": args.total_steps} if args.total_steps else {}),
     )
-    task_dir, out = Path(args.run_dir) / "task_policy", Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    if args.policy == "lqr":
+        from drake_pns.envs.cartpole_lqr import ACTION_WEIGHT, MAX_FORCE, STATE_WEIGHTS, CartPoleLQR
+        from drake_pns.training.sensitivity_stage import ControllerPolicy
 
-    checkpoint = train(args, config, task_dir)
-    state = (
-        training_state(task_dir / "last.pt")
-        if (task_dir / "last.pt").is_file()
-        else training_state(checkpoint)
-    )
-    chosen = training_state(checkpoint)
-    policy = load_task_policy(checkpoint, TASK)
-    print(f"checkpoint {checkpoint} (update {chosen['update']}, {chosen['env_steps']} env steps)", flush=True)
+        out = Path(args.out or "models/checkpoints/cartpole/lqr")
+        checkpoint = None
+        policy = ControllerPolicy(CartPoleLQR(), TASK)
+        policy_report = {
+            "controller": "drake_pns.envs.cartpole_lqr.CartPoleLQR (discrete LQR from the property input)",
+            "state_weights": list(STATE_WEIGHTS),
+            "action_weight": ACTION_WEIGHT,
+            "max_force_n": MAX_FORCE,
+        }
+    else:
+        task_dir, out = Path(args.run_dir) / "task_policy", Path(args.out or "models/checkpoints/cartpole")
+        checkpoint = train(args, config, task_dir)
+        state = (
+            training_state(task_dir / "last.pt")
+            if (task_dir / "last.pt").is_file()
+            else training_state(checkpoint)
+        )
+        chosen = training_state(checkpoint)
+        policy = load_task_policy(checkpoint, TASK)
+        print(
+            f"checkpoint {checkpoint} (update {chosen['update']}, {chosen['env_steps']} env steps)",
+            flush=True,
+        )
+        policy_report = {
+            "checkpoint": str(checkpoint),
+            "train_env_steps": int(state["env_steps"]),
+            "train_updates": int(state["update"]),
+            "train_wall_s": round(float(state["wall_s"]), 1),
+            "chosen_update": int(chosen["update"]),
+            "chosen_env_steps": int(chosen["env_steps"]),
+            "eval_history": chosen["history"],
+        }
+    out.mkdir(parents=True, exist_ok=True)
 
     t0 = time.perf_counter()
     held_out = evaluate_task_policy(
@@ -196,23 +241,18 @@ def main(argv=None):
     )
     sens_wall = time.perf_counter() - t0
 
-    copy_weights_only(checkpoint, out / "task_policy.pt")  # as the pipeline ships it: no optimizer state
+    if checkpoint is not None:
+        copy_weights_only(checkpoint, out / "task_policy.pt")  # as the pipeline ships it: no optimizer state
+        dump_config(config, out / "config.yaml")
     save_sensitivity(out / "sensitivity.json", result)
     plot_sensitivity(result, out / "sensitivity.png")
-    dump_config(config, out / "config.yaml")
     report = {
         "task": TASK,
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
         "machine": "2-core CPU",
         "command": " ".join([Path(sys.argv[0]).name, *_without_note(sys.argv[1:] if argv is None else argv)]),
         "task_policy": {
-            "checkpoint": str(checkpoint),
-            "train_env_steps": int(state["env_steps"]),
-            "train_updates": int(state["update"]),
-            "train_wall_s": round(float(state["wall_s"]), 1),
-            "chosen_update": int(chosen["update"]),
-            "chosen_env_steps": int(chosen["env_steps"]),
-            "eval_history": chosen["history"],
+            **policy_report,
             "held_out": {**held_out, "wall_s": round(eval_wall, 1), "deterministic": True},
             "held_out_all_properties_replaced": ablation,
         },
@@ -239,7 +279,7 @@ def main(argv=None):
             }
         )
     )
-    for name in ("task_policy.pt", "sensitivity.json", "sensitivity.png", "config.yaml", "report.json"):
+    for name in report["files"]:
         print(f"wrote {out / name}")
     return 0
 

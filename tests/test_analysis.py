@@ -422,3 +422,25 @@ def test_poke_contact_speed_ratio(script):
     launched[4:, 0] = carried[3, 0] + 0.015 * np.arange(1, 5)
     assert mod.contact_speed_ratio(tip, launched) == pytest.approx(1.5)
     assert np.isnan(mod.contact_speed_ratio(tip, np.zeros_like(tip)))
+
+
+def test_cartpole_lqr_probe_compares_every_design_on_the_same_objects(script, capsys):
+    mod = script("cartpole_lqr_probe")
+    assert mod.main(["--episodes", "2", "--designs", "true,nominal,cart_mass_wrong", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    (setting,) = out["settings"]
+    assert setting["start_angle_rad"] == 0.25 and setting["max_force_n"] == 100.0
+    assert set(setting["success_rate"]) == {"true", "nominal", "cart_mass_wrong"}
+    assert all(v in (0.0, 0.5, 1.0) for v in setting["success_rate"].values())
+
+
+def test_cartpole_sensitivity_of_the_lqr_controller(tmp_path, script, capsys):
+    mod = script("cartpole_sensitivity")
+    argv = ["--policy", "lqr", "--out", str(tmp_path), "--episodes-per-level", "1", "--eval-episodes", "2"]
+    assert mod.main(argv) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["task_policy"]["controller"].startswith("drake_pns.envs.cartpole_lqr")
+    assert report["task_policy"]["held_out"]["episodes"] == 2
+    assert set(report["task_policy"]["held_out_all_properties_replaced"]) == {"mid_range", "mirrored"}
+    assert sorted(report["files"]) == ["report.json", "sensitivity.json", "sensitivity.png"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(report["files"])

@@ -21,6 +21,25 @@ from drake_pns.sensitivity import DEFAULT_P, SensitivityData, sensitivity_thresh
 DEFAULT_LEVELS = (0.0, 0.1, 0.2, 0.3, 0.45, 0.6, 0.8, 1.0)  # normalised error units
 
 
+class ControllerPolicy:
+    """A numpy controller in the task policy's interface, for the sweep and the evaluation.
+
+    `controller.actions(obs (N, D), properties (N, P) in physical units) -> (N, A)`; it reads the
+    newest observation of the stack and the property input de-normalised. Deterministic by
+    construction (act's `deterministic` is accepted and ignored), no memory."""
+
+    recurrent = False
+
+    def __init__(self, controller, task):
+        self.controller, self.pset = controller, property_set(task)
+
+    def act(self, stack, props, goal, deterministic=True):
+        del goal, deterministic
+        obs = stack[:, 0].detach().cpu().numpy().astype(float)
+        phys = self.pset.denormalize(props.detach().cpu().numpy().astype(float))
+        return torch.as_tensor(self.controller.actions(obs, phys), dtype=torch.float32), None
+
+
 def perturbed_input(true_n, j, eps, rng):
     """Copy of the normalised property vector with entry j moved by eps inside [-1, 1]."""
     out = true_n.copy()

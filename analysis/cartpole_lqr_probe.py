@@ -1,0 +1,137 @@
+"""Does CartPole need its properties at all? A model-based check, independent of PPO.
+
+For each episode (properties from CARTPOLE.sample, start angle from U[-a, a]) a discrete-time
+LQR is designed on the environment's own one-control-step map (finite differences of
+CartPoleEnv at the upright, exact observations, 1/60 s) for the properties a design assumes,
+and then balances the noisy environment (the paper's step and episodic noise) for 5 s. Designs:
+
+- ``true``: the episode's properties (a privileged controller);
+- ``nominal``: mid-range properties for every episode (a controller that knows nothing);
+- ``<name>_wrong``: the true properties except `name`, set to the far end of its range from the
+  truth (the largest error the sensitivity sweep can make in it).
+
+If ``nominal`` and every ``_wrong`` design land as often as ``true``, a controller gains nothing
+from knowing the properties in this setup, whatever learns it. Episode i of a setting draws from
+default_rng([seed, i]); every design sees the same objects, start angles and noise.
+
+    python analysis/cartpole_lqr_probe.py --episodes 200 --json
+    python analysis/cartpole_lqr_probe.py --start-angles 0.25,0.785 --max-forces 100,30
+"""
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+Q = np.diag([1.0, 1.0, 10.0, 1.0])
+"""LQR state weights (x [m], xdot [m/s], phi [rad], phidot [rad/s])."""
+R = np.array([[1.0]])
+"""LQR weight on the normalised action."""
+
+
+def parse_args(argv):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=200, help="episodes per setting and design")
+    ap.add_argument("--seed", type=int, default=20261221)
+    ap.add_argument("--start-angles", default="0.25", help="comma list of a [rad]: phi0 ~ U[-a, a]")
+    ap.add_argument("--max-forces", default="100", help="comma list of the force at action 1 [N]")
+    ap.add_argument("--designs", default="", help="comma list of designs to run (default: all)")
+    ap.add_argument("--json", action="store_true", help="print one JSON line at the end")
+    return ap.parse_args(argv)
+
+
+def one_step_map(env, properties):
+    """(A, B) of the one-control-step map at the upright for `properties` (exact observations)."""
+    rng = np.random.default_rng(0)
+
+    def f(x, u):
+        env.reset(rng, properties=properties, initial_state=x)
+        return env.step([u]).info["state"]
+
+    eps = 1e-4
+    x0 = np.zeros(4)
+    a = np.stack([(f(x0 + eps * e, 0.0) - f(x0 - eps * e, 0.0)) / (2 * eps) for e in np.eye(4)], axis=1)
+    b = ((f(x0, eps) - f(x0, -eps)) / (2 * eps)).reshape(4, 1)
+    return a, b
+
+
+def lqr_gain(env, properties):
+    import scipy.linalg
+
+    a, b = one_step_map(env, properties)
+    p = scipy.linalg.solve_discrete_are(a, b, Q, R)
+    return np.linalg.solve(R + b.T @ p @ b, b.T @ p @ a)
+
+
+def designs(pset):
+    """name -> fn(true properties) -> the properties the design assumes."""
+    nominal = pset.nominal()
+    out = {"true": lambda p: p, "nominal": lambda p: nominal}
+    for i, spec in enumerate(pset.specs):
+
+        def wrong(p, i=i, spec=spec):
+            q = p.copy()
+            q[i] = spec.high if p[i] < 0.5 * (spec.low + spec.high) else spec.low
+            return q
+
+        out[f"{spec.name}_wrong"] = wrong
+    return out
+
+
+def run_setting(start_angle, max_force, episodes, seed, only=()):
+    from drake_pns.envs.cartpole import CartPoleEnv
+    from drake_pns.properties import CARTPOLE
+
+    exact = CartPoleEnv(observation_noise=False, max_force=max_force)
+    noisy = CartPoleEnv(observation_noise=True, max_force=max_force)
+    result = {}
+    for name, assumed in designs(CARTPOLE).items():
+        if only and name not in only:
+            continue
+        successes = 0
+        for i in range(episodes):
+            rng = np.random.default_rng([seed, i])
+            props = CARTPOLE.sample(rng)
+            phi0 = rng.uniform(-start_angle, start_angle)
+            gain = lqr_gain(exact, assumed(props))
+            obs = noisy.reset(rng, properties=props, initial_state=[0.0, 0.0, phi0, 0.0])
+            while True:
+                r = noisy.step([-(gain @ obs)[0]])
+                obs = r.obs
+                if r.terminated or r.truncated:
+                    break
+            successes += bool(r.success)
+        result[name] = successes / episodes
+    return result
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    t0 = time.perf_counter()
+    rows = []
+    for a in (float(v) for v in args.start_angles.split(",")):
+        for f in (float(v) for v in args.max_forces.split(",")):
+            success = run_setting(
+                a, f, args.episodes, args.seed, tuple(d for d in args.designs.split(",") if d)
+            )
+            rows.append({"start_angle_rad": a, "max_force_n": f, "success_rate": success})
+            print(
+                f"start U[-{a:.3f}, {a:.3f}] rad, {f:.0f} N: "
+                + ", ".join(f"{k} {v:.3f}" for k, v in success.items()),
+                flush=True,
+            )
+    out = {
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "settings": rows,
+        "wall_s": round(time.perf_counter() - t0, 1),
+    }
+    if args.json:
+        print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
