@@ -94,10 +94,18 @@ def cmd_check_physics(args):
             if "com_turn_max_abs_error_deg" in scene:
                 print(
                     f"{key} vs hifi: CoM turn error {scene['com_turn_max_abs_error_deg']:.1f} deg, "
-                    f"final position error {1000 * scene['com_final_position_max_error_m']:.1f} mm"
+                    f"final position error {1000 * scene['com_final_position_max_error_m']:.1f} mm, "
+                    f"friction radius about the CoM {_mm(scene['friction_radius_about_com_m'])} "
+                    f"(reference {_mm(scene['reference_friction_radius_about_com_m'])}, "
+                    f"worst rel. error {scene['com_friction_radius_max_rel_error']:.2f})"
                 )
         print("passed" if result["passed"] else "FAILED")
     return 0 if result["passed"] else 1
+
+
+def _mm(radii):
+    """{"<offset>": radius [m]} -> "offset: radius mm, ..." for check-physics' text output."""
+    return ", ".join(f"{k}: {1000 * v:.1f} mm" for k, v in radii.items())
 
 
 def cmd_calibrate(args):

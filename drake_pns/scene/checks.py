@@ -15,6 +15,7 @@ import numpy as np
 
 from drake_pns import layout
 from drake_pns.properties import property_set
+from drake_pns.scene.apply import object_unit_inertia
 from drake_pns.scene.restitution import MAX_ABS_ERROR
 from drake_pns.scene.restitution_calibration import APPROACH_GAPS, IMPACT_SPEEDS, MASSES, measure_restitution
 from drake_pns.scene.sim import SceneSim
@@ -116,11 +117,13 @@ def strike_tilt_and_turn(sim, com_y, speed):
 COM_FRACTIONS = (1.0, 0.5)
 COM_PUSHES = {"poke": (0.3, 0.5), "strike": (1.0, 0.1)}
 COM_START = (-0.3, 0.0)  # object start (x, y) [m]: room for the slide on the table
-# The hydroelastic reference of the CoM comparison runs at this step [s], finer than the hifi
-# scene's 2 ms: at 2 ms its lagged friction over-brakes a struck puck's spin (9 rad/s where a
-# rigid Coulomb impact and 0.5 ms give 14-15), and its yaw moves by up to 160 deg from 2 to
-# 0.25 ms; at 0.5 ms pokes are within 2 % of 0.25 ms (docs/PHYSICS.md).
-COM_REFERENCE_TIME_STEP = 0.0005
+# The hydroelastic reference of the CoM comparison runs at this step [s], much finer than the
+# hifi scene's 2 ms: at 2 ms its lagged friction over-brakes a struck puck's spin (9 rad/s where a
+# rigid Coulomb impact gives 14-15), and a strike's yaw keeps moving as the step shrinks (puck,
+# CoM 28 mm: 305 / 410 / 432 / 447 / 452 deg at 1 / 0.5 / 0.25 / 0.125 / 0.0625 ms; pokes settle
+# by 0.25 ms, 176 deg). 0.0625 ms is within a few degrees of convergence for the puck's four
+# cases; the box's 35 mm strike still moves 23 deg from 0.125 to 0.0625 ms (docs/PHYSICS.md).
+COM_REFERENCE_TIME_STEP = 1.0 / 16000.0
 
 
 def push_to_rest(sim, com_y, speed, duration, max_time=3.0):
@@ -161,6 +164,41 @@ def com_pushes(sim):
     return out
 
 
+SPIN_RATE = 20.0  # [rad/s] about the CoM, for friction_radius_about_com
+SPIN_WINDOW = 0.05  # [s] the spin-down measured
+
+
+def friction_radius_about_com(sim, com_y):
+    """The lever arm [m] at which the table's friction resists a spin about the CoM: the object
+    (CoM at (0, com_y), mass 0.1 kg, mu_d 0.2) rests 0.1 s, is set spinning at SPIN_RATE about
+    its CoM, and the friction torque from its spin-down over SPIN_WINDOW, over mu_d m g, is the
+    radius. A uniform disc of radius R gives 2R/3 with the CoM centred; when the contact loads
+    follow the CoM the radius shrinks as the CoM moves out (the load gathers around it), and
+    when they do not (planar joints: the feet share the weight equally) it grows. It is what
+    turns an off-centre object under a centred push (docs/PHYSICS.md)."""
+    pset = property_set(sim.task)
+    mu = 0.2
+    props = _props(pset, com_y=com_y, mass=0.1, dynamic_friction=mu, static_friction=mu)
+    sim.reset(props, (*COM_START, 0.0), (COM_START[0] - 0.3, 0.0))
+    sim.command((0.0, 0.0))
+    sim.advance(0.1)
+    # Spin about the CoM: the body origin, com_y away from it along -y, moves at w x (origin - com).
+    sim.slot.set_object_velocity((SPIN_RATE * com_y, 0.0, SPIN_RATE))
+    sim.advance(SPIN_WINDOW)
+    decel = (SPIN_RATE - sim.object_velocity()[2]) / SPIN_WINDOW  # [rad/s^2]
+    return float(object_unit_inertia(sim.task).get_moments()[2] * decel / (mu * layout.GRAVITY))
+
+
+def friction_radii(sim):
+    """friction_radius_about_com at every COM_FRACTIONS offset and none: {"<com_y mm>": [m]}."""
+    pset = property_set(sim.task)
+    com_max = pset.high[pset.index("com_y")]
+    return {
+        f"{1000 * f * com_max:.0f}mm": friction_radius_about_com(sim, f * com_max)
+        for f in (0.0, *COM_FRACTIONS)
+    }
+
+
 def compare_com(training, reference):
     """Training vs reference com_pushes: the worst |yaw difference| [deg] and final-position
     distance [m], and the per-case numbers."""
@@ -194,6 +232,7 @@ def check_scene(task, fidelity, object_joint="planar", time_step=None):
     restitution = check_restitution(sim)
     friction_rel, slide_abs, slide_errors = check_friction(sim)
     pushes = com_pushes(sim)
+    radii = friction_radii(sim)
     return {
         "friction_max_rel_error": friction_rel,
         "slide_max_abs_error_m": slide_abs,
@@ -211,6 +250,7 @@ def check_scene(task, fidelity, object_joint="planar", time_step=None):
         "time_step_s": sim.time_step,
         "object_joint": "free" if sim.slot.free else "planar",
         "com_pushes": pushes,
+        "friction_radius_about_com_m": radii,
     }
 
 
@@ -238,9 +278,15 @@ def check_physics(
                 progress(
                     f"checking {task}: CoM pushes, hydroelastic reference at {COM_REFERENCE_TIME_STEP} s"
                 )
-            reference = com_pushes(SceneSim(task, "hifi", time_step=COM_REFERENCE_TIME_STEP))
+            reference_sim = SceneSim(task, "hifi", time_step=COM_REFERENCE_TIME_STEP)
+            reference = com_pushes(reference_sim)
             train = scenes[f"{task}/training"]
             train.update(compare_com(train["com_pushes"], reference))
+            ref_radii = friction_radii(reference_sim)
+            train["reference_friction_radius_about_com_m"] = ref_radii
+            train["com_friction_radius_max_rel_error"] = max(
+                abs(train["friction_radius_about_com_m"][k] - r) / r for k, r in ref_radii.items()
+            )
             train["com_reference_time_step_s"] = COM_REFERENCE_TIME_STEP
     for s in scenes.values():
         s["com_pushes"] = {
@@ -255,6 +301,9 @@ def check_physics(
         "com_turn_max_abs_error_deg": max((s["com_turn_max_abs_error_deg"] for s in compared), default=None),
         "com_final_position_max_error_m": max(
             (s["com_final_position_max_error_m"] for s in compared), default=None
+        ),
+        "com_friction_radius_max_rel_error": max(
+            (s["com_friction_radius_max_rel_error"] for s in compared), default=None
         ),
         "object_joint": joints[0] if len(set(joints)) == 1 else "mixed",
         "physics": {t: {"object_joint": j, "time_step_s": h} for t, (j, h) in physics.items()},
