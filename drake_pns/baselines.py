@@ -345,12 +345,32 @@ def _no_exploration(config, ref_config, ref_report, log):
     return over_seeds(config, [ref_config.seed], ours, explores=False, explore=False)
 
 
+TEACHER_DEMONSTRATION_STEPS = 256_000
+"""Demonstration env steps of a baseline's distillation warm start where our task policy starts
+from an earlier run's checkpoint (Edge Pushing): the Striking expert warm start's length."""
+
+
 def dr_config(ref_config, method, seed, budget, warm_start_cost):
     """The task-policy stage config of a domain-randomisation baseline: ours with
     DR_VARIANTS[method]'s states and property input, the seed `seed`, PPO's budget `budget`
     less the warm start's cost (`warm_start_cost` [env steps]: the expert's calibration and
-    demonstrations, as the reference run measured them)."""
+    demonstrations, as the reference run measured them).
+
+    Where our task policy starts from an earlier run's checkpoint (TaskPolicyConfig.
+    init_checkpoint: Edge Pushing's planar policy), whose weights another network cannot load,
+    the baseline distils that policy instead: its warm start's demonstrations are the
+    checkpoint's deterministic actions (warm_start_teacher, TEACHER_DEMONSTRATION_STEPS env
+    steps, counted in the budget), so every method starts from the same knowledge."""
     tp = replace(ref_config, seed=seed).resolved().task_policy
+    if tp.init_checkpoint:
+        tp = replace(
+            tp,
+            init_checkpoint="",
+            init_checkpoint_std=0.0,
+            warm_start_teacher=tp.init_checkpoint,
+            warm_start_steps=TEACHER_DEMONSTRATION_STEPS,
+        )
+        warm_start_cost = TEACHER_DEMONSTRATION_STEPS
     ppo_steps = budget - (warm_start_cost if tp.warm_start_steps else 0)
     if ppo_steps <= 0:
         raise ConfigError(

@@ -271,3 +271,26 @@ def test_results_name_the_reference_relative_to_the_working_directory(tmp_path, 
     inside = tmp_path / "models" / "checkpoints" / "striking"
     assert _repo_relative(inside) == str(Path("models") / "checkpoints" / "striking")
     assert _repo_relative("/elsewhere/run") == "/elsewhere/run"
+
+
+def test_dr_baselines_distil_a_checkpoint_our_task_policy_starts_from():
+    """Edge Pushing's task policy starts from the planar run's checkpoint, which a DR network
+    cannot load: its DR baselines clone that checkpoint first (warm_start_teacher), the
+    demonstrations counted in their budget; Striking's keep the expert warm start."""
+    from drake_pns.baselines import TEACHER_DEMONSTRATION_STEPS, dr_config
+    from drake_pns.config import load_config
+    from drake_pns.training.pipeline import PipelineConfig
+
+    root = Path(__file__).resolve().parents[1] / "models" / "checkpoints"
+    edge = load_config(PipelineConfig, root / "edge_pushing" / "config.yaml")
+    cfg = dr_config(edge, "dr", 3, 1_000_000, 0)
+    assert cfg.init_checkpoint == "" and cfg.warm_start_teacher == edge.task_policy.init_checkpoint
+    assert cfg.warm_start_steps == TEACHER_DEMONSTRATION_STEPS
+    assert cfg.total_env_steps == 1_000_000 - TEACHER_DEMONSTRATION_STEPS
+    assert (cfg.stack, cfg.property_input, cfg.vec.seed) == (1, "none", 3)
+    striking = load_config(PipelineConfig, root / "striking" / "config.yaml")
+    s = dr_config(striking, "dr_stack", 0, 1_000_000, 290_085)
+    assert s.warm_start_teacher == "" and s.warm_start_steps == striking.task_policy.warm_start_steps
+    assert s.total_env_steps == 1_000_000 - 290_085
+    with pytest.raises(ConfigError, match="leaves nothing"):
+        dr_config(edge, "dr", 0, TEACHER_DEMONSTRATION_STEPS, 0)

@@ -283,3 +283,40 @@ def test_recurrent_policy_warm_start_clones_the_demonstrations_as_sequences(tmp_
     assert out["ppo_env_steps"] == 128 and out["updates"] == 2
     loaded = load_task_policy(tmp_path / "best.pt", "striking")
     assert loaded.recurrent and loaded.hparams == policy.hparams
+
+
+EDGE_TEACHER = "models/warm_starts/edge_pushing_planar_task_policy.pt"
+
+
+def test_a_teacher_policy_warm_start_needs_no_expert(tmp_path, monkeypatch):
+    """warm_start_teacher: a privileged checkpoint's deterministic actions are the
+    demonstrations (any task, no slide-model calibration); the report names the teacher."""
+    from pathlib import Path
+
+    from drake_pns.config import ConfigError
+
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])
+    cfg = TaskPolicyConfig(
+        vec=VecEnvConfig(env=EnvConfig(task="edge_pushing"), num_envs=8, num_workers=1),
+        ppo=PPOConfig(minibatch_size=32, num_epochs=1),
+        rollout_steps=8,
+        total_env_steps=64,
+        checkpoint_every=1,
+        eval_every=0,
+        warm_start_steps=64,
+        warm_start_epochs=2,
+        warm_start_teacher=EDGE_TEACHER,
+        critic_warmup_updates=1,
+        tensorboard=False,
+    )
+    out = train_task_policy(cfg, tmp_path / "run", log=lambda m: None)
+    ws = out["warm_start"]
+    assert ws["teacher"] == EDGE_TEACHER and len(ws["teacher_weights_id"]) > 0
+    assert ws["calibration"] == [] and ws["demonstration_env_steps"] == 64
+    assert out["warm_start_env_steps"] == 64 and out["ppo_env_steps"] == 64
+    assert math.isfinite(ws["bc_held_out_mse"])
+    assert not (tmp_path / "run" / "warm_start" / "slide_model.json").exists()
+    with pytest.raises(ConfigError, match="no checkpoint at"):
+        train_task_policy(replace(cfg, warm_start_teacher=str(tmp_path / "absent.pt")), tmp_path / "b")
+    with pytest.raises(ConfigError, match="needs warm_start_steps"):
+        replace(cfg, warm_start_steps=0)

@@ -123,6 +123,13 @@ class TaskPolicyConfig:
     warm_start_init_std: float = 0.1
     """Action std PPO starts from after the warm start (normalised units; init_std is the
     cold start's)."""
+    warm_start_teacher: str = ""
+    """With warm_start_steps: a privileged task-policy checkpoint whose deterministic actions
+    are the demonstrations, in place of the Striking expert (any task; no calibration). The
+    comparisons use it where our task policy starts from an earlier run's checkpoint
+    (Edge Pushing's planar policy): a baseline that cannot load those weights distils the same
+    policy first (docs/DESIGN.md, "The comparisons"). A relative path is from the working
+    directory."""
     critic_warmup_updates: int = 0
     """The first updates train only the critic (the actor and its std get no gradient): after
     a warm start the critic starts untrained, and its noise would otherwise move the cloned
@@ -158,6 +165,10 @@ class TaskPolicyConfig:
         if self.init_checkpoint_std < 0:
             raise ConfigError(
                 f"TaskPolicyConfig.init_checkpoint_std must be >= 0, got {self.init_checkpoint_std}"
+            )
+        if self.warm_start_teacher and not self.warm_start_steps:
+            raise ConfigError(
+                "TaskPolicyConfig.warm_start_teacher needs warm_start_steps > 0 (its demonstrations' length)"
             )
         if self.init_checkpoint and self.warm_start_steps:
             raise ConfigError(
@@ -578,7 +589,8 @@ def warm_start_from_expert(policy, config, run_dir, *, log=print, estimator_opti
     """The expert warm start (TaskPolicyConfig.warm_start_steps): calibrate the expert's slide
     model (saved as warm_start/slide_model.json), run it with action noise in the training
     environments, fit the actor's mean to its clean actions (MSE), and set the action std to
-    warm_start_init_std. A policy with its own estimator ("estimated") first has it fitted to
+    warm_start_init_std. With warm_start_teacher the teacher policy's deterministic actions are
+    the demonstrations instead (no calibration). A policy with its own estimator ("estimated") first has it fitted to
     the demonstrations' true properties (warm_start_epochs passes, with `estimator_optimizer`),
     so the actor is cloned on the estimate it will act on. Returns (report, env steps used); the
     demonstrations are seeded from config.vec.seed. The critic is left to PPO's critic-only
@@ -586,24 +598,35 @@ def warm_start_from_expert(policy, config, run_dir, *, log=print, estimator_opti
     from drake_pns.io import write_json_atomic
 
     task = config.vec.env.task
-    if get_task(task) is not STRIKING:
-        raise ConfigError(
-            f"TaskPolicyConfig.warm_start_steps: the expert warm start exists for striking only, not {task!r}"
-        )
     t0 = time.perf_counter()
-    model, calib = calibrate_expert(config, log)
     out = run_dir / "warm_start"
     out.mkdir(exist_ok=True)
-    write_json_atomic(out / "slide_model.json", calib)
     gen = torch.Generator().manual_seed(config.vec.seed + 31)
-    data, demo = _expert_demonstrations(config, model, gen)
+    if config.warm_start_teacher:
+        teacher, source = _teacher(config)
+        calib_rounds, calib_steps = [], 0
+    else:
+        if get_task(task) is not STRIKING:
+            raise ConfigError(
+                "TaskPolicyConfig.warm_start_steps: the expert warm start exists for striking only, "
+                f"not {task!r} (or name a warm_start_teacher)"
+            )
+        from drake_pns.envs.expert import StrikeExpert
+
+        model, calib = calibrate_expert(config, log)
+        write_json_atomic(out / "slide_model.json", calib)
+        teacher = _ExpertLabels(StrikeExpert(config.vec.num_envs, model))
+        source = {"teacher": "drake_pns.envs.expert.StrikeExpert"}
+        calib_rounds = calib["rounds"]
+        calib_steps = int(sum(r["env_steps"] for r in calib_rounds))
+    data, demo = _expert_demonstrations(config, teacher, gen)
     demo_s = time.perf_counter() - t0
     mse, held_out, fitted = _fit_to_demonstrations(policy, config, data, gen, estimator_optimizer, log)
     with torch.no_grad():
         policy.log_std.fill_(math.log(config.warm_start_init_std))
-    calib_steps = int(sum(r["env_steps"] for r in calib["rounds"]))
     report = {
-        "calibration": calib["rounds"],
+        **source,
+        "calibration": calib_rounds,
         "demonstration_env_steps": demo["env_steps"],
         "demonstration_episodes": demo["episodes"],
         "demonstration_success_rate": demo["successes"] / max(demo["episodes"], 1),
@@ -677,18 +700,65 @@ def calibrate_expert(config, log=print):
     )
 
 
-def _expert_demonstrations(config, model, generator):
-    """The expert in every training environment for warm_start_steps env steps (rounded up to
-    whole steps), its executed actions perturbed by warm_start_action_noise (from `generator`).
-    Returns ({stack, props, goal, actions: the clean labels, dones}, each (S, ...) step-major,
-    and {env_steps, episodes, successes})."""
-    from drake_pns.envs.expert import StrikeExpert
+class _ExpertLabels:
+    """The Striking expert as the demonstrations' teacher: labels from the newest observation,
+    the true properties and the goal; its per-environment phase resets where episodes end."""
+
+    def __init__(self, expert):
+        self.expert = expert
+
+    def __call__(self, obs, stack, props_n, extras):
+        del stack, props_n
+        actions = self.expert(obs.numpy(), extras["properties"].numpy(), extras["goal"].numpy())
+        return torch.as_tensor(actions, dtype=torch.float32)
+
+    def reset(self, dones):
+        self.expert.reset(dones.numpy())
+
+
+class _PolicyLabels:
+    """A privileged task policy as the teacher: its deterministic action on the stacked states,
+    the normalised true properties and the goal."""
+
+    def __init__(self, policy):
+        self.policy = policy.eval()
+
+    @torch.no_grad()
+    def __call__(self, obs, stack, props_n, extras):
+        del obs
+        return self.policy.act(stack, props_n, extras["goal"].float(), deterministic=True)[0]
+
+    def reset(self, dones):
+        del dones
+
+
+def _teacher(config):
+    """(labels, report entries) of TaskPolicyConfig.warm_start_teacher; ConfigError if the file
+    is missing or holds a policy that does not read the true properties."""
+    from drake_pns.bundle import load_task_policy, weights_id
+
+    path = Path(config.warm_start_teacher)
+    if not path.is_file():
+        raise ConfigError(f"TaskPolicyConfig.warm_start_teacher: no checkpoint at {path}")
+    policy = load_task_policy(path, config.vec.env.task)
+    if policy.recurrent or policy.property_input != "privileged":
+        raise ConfigError(
+            f"TaskPolicyConfig.warm_start_teacher: {path} is not a privileged task policy "
+            f"(property_input {policy.property_input!r}, recurrent {policy.recurrent})"
+        )
+    return _PolicyLabels(policy), {"teacher": str(path), "teacher_weights_id": weights_id(policy)}
+
+
+def _expert_demonstrations(config, teacher, generator):
+    """The teacher (`_ExpertLabels` or `_PolicyLabels`) in every training environment for
+    warm_start_steps env steps (rounded up to whole steps), its executed actions perturbed by
+    warm_start_action_noise (from `generator`). Returns ({stack, props, goal, actions: the clean
+    labels, dones}, each (S, ...) step-major, and {env_steps, episodes, successes})."""
     from drake_pns.envs.vec_env import VecEnv
 
     vec_cfg = replace(config.vec, seed=config.vec.seed + 29)
     N = vec_cfg.num_envs
     steps = -(-config.warm_start_steps // N)
-    expert = StrikeExpert(N, model)
     data = {"stack": [], "props": [], "goal": [], "actions": [], "dones": []}
     successes = episodes = 0
     pset = property_set(config.vec.env.task)
@@ -697,11 +767,10 @@ def _expert_demonstrations(config, model, generator):
         history = ObservationHistory(N, env.num_obs)
         stack = history.reset(obs)
         for _ in range(steps):
-            label = torch.as_tensor(
-                expert(obs.numpy(), extras["properties"].numpy(), extras["goal"].numpy()), dtype=torch.float32
-            )
+            props_n = normalized_properties(pset, extras["properties"])
+            label = teacher(obs, stack, props_n, extras)
             data["stack"].append(stack)
-            data["props"].append(normalized_properties(pset, extras["properties"]))
+            data["props"].append(props_n)
             data["goal"].append(extras["goal"].float())
             data["actions"].append(label)
             noise = config.warm_start_action_noise * torch.randn(label.shape, generator=generator)
@@ -709,7 +778,7 @@ def _expert_demonstrations(config, model, generator):
             data["dones"].append(dones)
             episodes += int(dones.sum())
             successes += int((extras["success"] & dones).sum())
-            expert.reset(dones.numpy())
+            teacher.reset(dones)
             stack = history.push(obs, dones)
     return {k: torch.cat(v) for k, v in data.items()}, {
         "env_steps": steps * N,

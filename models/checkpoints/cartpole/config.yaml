@@ -60,6 +60,7 @@ warm_start_calibration_episodes: 600
 warm_start_action_noise: 0.1
 warm_start_epochs: 30
 warm_start_init_std: 0.1
+warm_start_teacher: ''
 critic_warmup_updates: 0
 property_input: privileged
 stack: 5

@@ -64,6 +64,7 @@ task_policy:
   warm_start_action_noise: 0.1
   warm_start_epochs: 30
   warm_start_init_std: 0.1
+  warm_start_teacher: ''
   critic_warmup_updates: 20
   property_input: privileged
   stack: 5
