@@ -12,7 +12,9 @@ Expert warm start (ours, Striking; TaskPolicyConfig.warm_start_steps > 0): befor
 PPO update the actor is fitted by behaviour cloning to a privileged strike expert
 (drake_pns.envs.expert) whose slide model is calibrated on Drake rollouts here; its held-out
 evaluation is the first candidate for `best.pt`, and the run's `warm_start/` folder holds the
-calibration (`slide_model.json`) and the warm start's report (`report.json`).
+calibration (`slide_model.json`) and the warm start's report (`report.json`). With
+TaskPolicyConfig.warm_start_teacher a privileged task-policy checkpoint plays the expert (any
+task, no calibration): the comparisons distil the checkpoint our policy starts from this way.
 
 Property inputs (TaskPolicyConfig.property_input; the baselines' variants, drake_pns.baselines):
 a policy with its own estimator ("estimated") has it fitted by regression on the true
@@ -107,10 +109,11 @@ class TaskPolicyConfig:
     then sit near unit scale, so its loss no longer dominates the shared gradient-norm clip.
     Success is still counted by the paper's criterion."""
     warm_start_steps: int = 0
-    """Expert warm start (ours, Striking only; 0 = off, the paper's cold start): before PPO,
-    the privileged strike expert (drake_pns.envs.expert) is calibrated on Drake rollouts, then
-    runs this many env steps in the training environments, and the actor's mean is fitted to
-    its actions by behaviour cloning. PPO then fine-tunes from there (why: docs/DESIGN.md)."""
+    """Expert warm start (ours, Striking, or any task with warm_start_teacher; 0 = off, the
+    paper's cold start): before PPO, the privileged strike expert (drake_pns.envs.expert) is
+    calibrated on Drake rollouts, then runs this many env steps in the training environments,
+    and the actor's mean is fitted to its actions by behaviour cloning. PPO then fine-tunes from
+    there (why: docs/DESIGN.md)."""
     warm_start_calibration_episodes: int = 600
     """Strikes per calibration round of the expert's slide model (two rounds: speeds scaled
     over a wide, then a narrow bracket around the model's)."""
@@ -590,8 +593,8 @@ def warm_start_from_expert(policy, config, run_dir, *, log=print, estimator_opti
     model (saved as warm_start/slide_model.json), run it with action noise in the training
     environments, fit the actor's mean to its clean actions (MSE), and set the action std to
     warm_start_init_std. With warm_start_teacher the teacher policy's deterministic actions are
-    the demonstrations instead (no calibration). A policy with its own estimator ("estimated") first has it fitted to
-    the demonstrations' true properties (warm_start_epochs passes, with `estimator_optimizer`),
+    the demonstrations instead (no calibration). A policy with its own estimator ("estimated")
+    first has it fitted to the demonstrations' true properties (warm_start_epochs passes, with `estimator_optimizer`),
     so the actor is cloned on the estimate it will act on. Returns (report, env steps used); the
     demonstrations are seeded from config.vec.seed. The critic is left to PPO's critic-only
     updates."""
