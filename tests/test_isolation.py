@@ -22,6 +22,7 @@ DRAKE_ONLY = [
     "drake_pns.scene.visualization",
     "drake_pns.envs.drake_env",
     "drake_pns.envs.cartpole",
+    "drake_pns.envs.cartpole_lqr",
     "drake_pns.envs.worker",
 ]
 PLAIN = [
