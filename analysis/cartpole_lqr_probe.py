@@ -25,11 +25,6 @@ import time
 
 import numpy as np
 
-Q = np.diag([1.0, 1.0, 10.0, 1.0])
-"""LQR state weights (x [m], xdot [m/s], phi [rad], phidot [rad/s])."""
-R = np.array([[1.0]])
-"""LQR weight on the normalised action."""
-
 
 def parse_args(argv):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -42,27 +37,11 @@ def parse_args(argv):
     return ap.parse_args(argv)
 
 
-def one_step_map(env, properties):
-    """(A, B) of the one-control-step map at the upright for `properties` (exact observations)."""
-    rng = np.random.default_rng(0)
-
-    def f(x, u):
-        env.reset(rng, properties=properties, initial_state=x)
-        return env.step([u]).info["state"]
-
-    eps = 1e-4
-    x0 = np.zeros(4)
-    a = np.stack([(f(x0 + eps * e, 0.0) - f(x0 - eps * e, 0.0)) / (2 * eps) for e in np.eye(4)], axis=1)
-    b = ((f(x0, eps) - f(x0, -eps)) / (2 * eps)).reshape(4, 1)
-    return a, b
-
-
 def lqr_gain(env, properties):
-    import scipy.linalg
+    """The LQR (drake_pns.envs.cartpole_lqr's weights) on `env`'s measured control step."""
+    from drake_pns.envs.cartpole_lqr import control_step_map, gain_of_map
 
-    a, b = one_step_map(env, properties)
-    p = scipy.linalg.solve_discrete_are(a, b, Q, R)
-    return np.linalg.solve(R + b.T @ p @ b, b.T @ p @ a)
+    return gain_of_map(*control_step_map(env, properties))
 
 
 def designs(pset):

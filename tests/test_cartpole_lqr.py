@@ -6,29 +6,15 @@ import pytest
 import torch
 
 from drake_pns.envs.cartpole import CartPoleEnv
-from drake_pns.envs.cartpole_lqr import CartPoleLQR, discrete_dynamics
+from drake_pns.envs.cartpole_lqr import CartPoleLQR, control_step_map, discrete_dynamics
 from drake_pns.properties import CARTPOLE
 from drake_pns.training.sensitivity_stage import ControllerPolicy
-
-
-def _one_step_map(env, properties):
-    """(A, B) of the Drake environment's control step at the upright, by central differences."""
-    rng = np.random.default_rng(0)
-
-    def f(x, u):
-        env.reset(rng, properties=properties, initial_state=x)
-        return env.step([u]).info["state"]
-
-    eps = 1e-4
-    a = np.stack([(f(eps * e, 0.0) - f(-eps * e, 0.0)) / (2 * eps) for e in np.eye(4)], axis=1)
-    b = ((f(np.zeros(4), eps) - f(np.zeros(4), -eps)) / (2 * eps)).reshape(4, 1)
-    return a, b
 
 
 @pytest.mark.parametrize("props", [(0.5, 0.5, 5.05, 5.05), (0.0, 0.0, 0.1, 10.0), (0.2, 0.9, 0.3, 2.0)])
 def test_linear_model_is_the_drake_environments_control_step(props):
     env = CartPoleEnv(observation_noise=False)
-    a, b = _one_step_map(env, np.array(props))
+    a, b = control_step_map(env, np.array(props))
     ad, bd = discrete_dynamics(props)
     # Drake's 1/240 s discrete steps against an exact zero-order hold: a few per cent at most.
     assert np.abs(a - ad).max() <= 0.05 * np.abs(a).max()

@@ -57,12 +57,32 @@ def discrete_dynamics(properties, dt=CONTROL_DT, max_force=MAX_FORCE):
     return e[:n, :n], e[:n, n:]
 
 
-def lqr_gain(properties, dt=CONTROL_DT, max_force=MAX_FORCE, q=STATE_WEIGHTS, r=ACTION_WEIGHT):
-    """K (1, 4): action = -K state is the discrete LQR of the linearised cart-pole."""
-    Ad, Bd = discrete_dynamics(properties, dt, max_force)
+def control_step_map(env, properties, eps=1e-4):
+    """(Ad, Bd) of a CartPoleEnv's own control step at the upright for `properties`, by central
+    differences of its true state (build `env` with observation_noise=False); Bd per unit of
+    normalised action. What `discrete_dynamics` models, measured on the Drake plant."""
+    rng = np.random.default_rng(0)
+
+    def f(x, u):
+        env.reset(rng, properties=properties, initial_state=x)
+        return env.step([u]).info["state"]
+
+    x0 = np.zeros(4)
+    a = np.stack([(f(x0 + eps * e, 0.0) - f(x0 - eps * e, 0.0)) / (2 * eps) for e in np.eye(4)], axis=1)
+    b = ((f(x0, eps) - f(x0, -eps)) / (2 * eps)).reshape(4, 1)
+    return a, b
+
+
+def gain_of_map(Ad, Bd, q=STATE_WEIGHTS, r=ACTION_WEIGHT):
+    """K (1, 4) of the discrete LQR on the one-step map (Ad, Bd): action = -K state."""
     Q, R = np.diag(np.asarray(q, float)), np.array([[float(r)]])
     P = scipy.linalg.solve_discrete_are(Ad, Bd, Q, R)
     return np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+
+
+def lqr_gain(properties, dt=CONTROL_DT, max_force=MAX_FORCE, q=STATE_WEIGHTS, r=ACTION_WEIGHT):
+    """K (1, 4): action = -K state is the discrete LQR of the linearised cart-pole."""
+    return gain_of_map(*discrete_dynamics(properties, dt, max_force), q, r)
 
 
 class CartPoleLQR:
