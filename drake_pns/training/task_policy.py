@@ -411,12 +411,9 @@ def _warm_start(run, num_workers, log):
 def _init_from_checkpoint(run, num_workers, log):
     """TaskPolicyConfig.init_checkpoint: the policy's weights from that checkpoint (its variant
     checked against the config's), its held-out evaluation, and last.pt and best.pt."""
-    from drake_pns.bundle import load_task_policy, weights_id
+    from drake_pns.bundle import weights_id
 
-    path = Path(run.config.init_checkpoint)
-    if not path.is_file():
-        raise ConfigError(f"TaskPolicyConfig.init_checkpoint: no checkpoint at {path}")
-    source = load_task_policy(path, run.config.vec.env.task)
+    path, source = _checkpoint_policy("init_checkpoint", run.config)
 
     def variant(hparams):
         return {k: v for k, v in hparams.items() if k != "init_std"}
@@ -594,8 +591,8 @@ def warm_start_from_expert(policy, config, run_dir, *, log=print, estimator_opti
     environments, fit the actor's mean to its clean actions (MSE), and set the action std to
     warm_start_init_std. With warm_start_teacher the teacher policy's deterministic actions are
     the demonstrations instead (no calibration). A policy with its own estimator ("estimated")
-    first has it fitted to the demonstrations' true properties (warm_start_epochs passes, with `estimator_optimizer`),
-    so the actor is cloned on the estimate it will act on. Returns (report, env steps used); the
+    first has it fitted to the demonstrations' true properties (warm_start_epochs passes, with
+    `estimator_optimizer`), so the actor is cloned on the estimate it will act on. Returns (report, env steps used); the
     demonstrations are seeded from config.vec.seed. The critic is left to PPO's critic-only
     updates."""
     from drake_pns.io import write_json_atomic
@@ -735,15 +732,23 @@ class _PolicyLabels:
         del dones
 
 
+def _checkpoint_policy(field, config):
+    """(path, task policy) of the checkpoint that TaskPolicyConfig.`field` names; a
+    ConfigError naming the field if there is no file."""
+    from drake_pns.bundle import load_task_policy
+
+    path = Path(getattr(config, field))
+    if not path.is_file():
+        raise ConfigError(f"TaskPolicyConfig.{field}: no checkpoint at {path}")
+    return path, load_task_policy(path, config.vec.env.task)
+
+
 def _teacher(config):
     """(labels, report entries) of TaskPolicyConfig.warm_start_teacher; ConfigError if the file
     is missing or holds a policy that does not read the true properties."""
-    from drake_pns.bundle import load_task_policy, weights_id
+    from drake_pns.bundle import weights_id
 
-    path = Path(config.warm_start_teacher)
-    if not path.is_file():
-        raise ConfigError(f"TaskPolicyConfig.warm_start_teacher: no checkpoint at {path}")
-    policy = load_task_policy(path, config.vec.env.task)
+    path, policy = _checkpoint_policy("warm_start_teacher", config)
     if policy.recurrent or policy.property_input != "privileged":
         raise ConfigError(
             f"TaskPolicyConfig.warm_start_teacher: {path} is not a privileged task policy "
