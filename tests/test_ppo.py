@@ -115,3 +115,64 @@ def test_a_critic_only_update_leaves_the_adaptive_rate_as_it_is():
         stats = ppo_update(evaluate, [value], opt, batch, cfg, adapt_rate=adapt)
         assert stats["learning_rate"] == pytest.approx(expected)
         assert opt.param_groups[0]["lr"] == pytest.approx(expected)
+
+
+def _one_parameter_batch(S=512, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    actions = torch.randn(S, 1, generator=gen)
+    return {
+        "actions": actions,
+        "log_prob": torch.distributions.Normal(0.0, 1.0).log_prob(actions).sum(-1),
+        "values": torch.zeros(S),
+        "returns": torch.zeros(S),
+        "advantages": actions[:, 0].clone(),  # larger actions were better
+        "mean": torch.zeros(S, 1),
+        "std": torch.ones(S, 1),
+    }
+
+
+def test_the_anchor_term_holds_the_policy_near_its_anchor():
+    # The same advantages (larger actions better) with and without a KL pull towards an anchor
+    # at 0: the anchored mean moves less, and the reported anchor KL (the mean over the
+    # minibatches, std fixed at 1: mu^2 / 2 at each) is of the size the final mean gives.
+    moved = {}
+    for coef in (0.0, 5.0):
+        mu = torch.nn.Parameter(torch.zeros(1))
+        batch = _one_parameter_batch()
+        if coef:
+            batch |= {"anchor_mean": torch.zeros(512, 1), "anchor_std": torch.ones(512, 1)}
+
+        def evaluate(idx, mu=mu, actions=batch["actions"]):
+            d = torch.distributions.Normal(mu.expand(len(idx), 1), torch.ones(len(idx), 1))
+            return (
+                d.log_prob(actions[idx]).sum(-1),
+                d.entropy().sum(-1),
+                torch.zeros(len(idx)),
+                d.mean,
+                d.stddev,
+            )
+
+        cfg = PPOConfig(minibatch_size=128, num_epochs=8, desired_kl=0.0, anchor_kl_coef=coef)
+        stats = ppo_update(evaluate, [mu], torch.optim.Adam([mu], lr=2e-2), batch, cfg)
+        moved[coef] = mu.item()
+        if coef:
+            assert 0.0 < stats["anchor_kl"] < moved[coef] ** 2
+        else:
+            assert "anchor_kl" not in stats
+    assert moved[0.0] > 0.1
+    assert 0.0 < moved[5.0] < 0.5 * moved[0.0]
+
+
+def test_an_anchor_coefficient_needs_the_anchor_in_the_batch():
+    mu = torch.nn.Parameter(torch.zeros(1))
+
+    def evaluate(idx):
+        n = len(idx)
+        return torch.zeros(n), torch.zeros(n), torch.zeros(n), mu.expand(n, 1), torch.ones(n, 1)
+
+    with pytest.raises(ValueError, match="anchor_mean"):
+        ppo_update(
+            evaluate, [mu], torch.optim.Adam([mu]), _one_parameter_batch(), PPOConfig(anchor_kl_coef=1.0)
+        )
+    with pytest.raises(ValueError, match="anchor_kl_coef"):
+        PPOConfig(anchor_kl_coef=-1.0)

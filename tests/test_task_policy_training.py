@@ -143,3 +143,42 @@ def test_ppo_starts_from_an_earlier_runs_checkpoint(tmp_path):
     assert out["warm_start"]["init_std"] == 0.05
     with pytest.raises(ConfigError, match="init_checkpoint_std"):
         replace(cfg, init_checkpoint_std=-0.1)
+
+
+def test_an_anchored_run_saves_its_anchor_and_resumes_from_it(tmp_path):
+    """ppo.anchor_kl_coef: anchor.pt is the policy PPO starts from (the init checkpoint's
+    weights), the updates log the KL to it, and a resumed run pulls towards the same anchor;
+    the coefficient without a starting policy, with a recurrent one, or a resume without
+    anchor.pt is a ConfigError. eval_starts: 'training' evaluates on the training starts."""
+    import torch
+
+    from drake_pns.bundle import load_task_policy
+    from drake_pns.config import ConfigError
+
+    train_task_policy(tiny(64), tmp_path / "first", log=lambda m: None)
+    source = tmp_path / "first" / "best.pt"
+    cfg = replace(
+        tiny(128),
+        init_checkpoint=str(source),
+        ppo=replace(tiny(0).ppo, anchor_kl_coef=1.0),
+        eval_starts="training",
+        vec=replace(tiny(0).vec, env=replace(tiny(0).vec.env, randomize_initial_state=True)),
+    )
+    out = train_task_policy(cfg, tmp_path / "anchored", log=lambda m: None)
+    anchor = load_checkpoint(tmp_path / "anchored" / "anchor.pt", "task_policy", "striking", STRIKING.names)
+    start = load_task_policy(source, "striking").state_dict()
+    assert all(torch.equal(start[k], v) for k, v in anchor["state_dict"]["policy"].items())
+    lines = [json.loads(x) for x in (tmp_path / "anchored" / "log.jsonl").read_text().splitlines()]
+    assert all(x["anchor_kl"] >= 0.0 for x in lines) and any(x["anchor_kl"] > 0.0 for x in lines)
+    assert out["updates"] == 2  # 8 environments x 8 steps per update
+    more = replace(cfg, total_env_steps=192)
+    assert train_task_policy(more, tmp_path / "anchored", resume=True, log=lambda m: None)["updates"] == 3
+    (tmp_path / "anchored" / "anchor.pt").unlink()
+    with pytest.raises(ConfigError, match="without"):
+        train_task_policy(replace(more, total_env_steps=256), tmp_path / "anchored", resume=True)
+    with pytest.raises(ConfigError, match="needs warm_start_steps or init_checkpoint"):
+        replace(cfg, init_checkpoint="")
+    with pytest.raises(ConfigError, match="recurrent"):
+        replace(cfg, recurrent=True, property_input="none")
+    with pytest.raises(ConfigError, match="eval_starts"):
+        replace(cfg, eval_starts="random")

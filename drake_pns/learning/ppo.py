@@ -48,10 +48,18 @@ class PPOConfig:
     """'adaptive' (the KL rule above) or 'linear': the rate falls linearly from learning_rate to
     final_fraction x learning_rate over the run (the caller passes the progress), KL unused."""
     final_fraction: float = 0.1
+    anchor_kl_coef: float = 0.0
+    """Ours, not the paper's (0 = off): the loss adds this weight times KL(anchor || policy) per
+    sample, the anchor being the policy PPO started from (a warm start or an init checkpoint,
+    frozen): a behaviour-cloning pull towards it that lets PPO move the actor where the return
+    says, not where the critic's noise does. The batch then carries 'anchor_mean' and
+    'anchor_std'."""
 
     def __post_init__(self):
         if self.schedule not in ("adaptive", "linear"):
             raise ValueError(f"PPOConfig.schedule must be 'adaptive' or 'linear', got {self.schedule!r}")
+        if self.anchor_kl_coef < 0:
+            raise ValueError(f"PPOConfig.anchor_kl_coef must be >= 0, got {self.anchor_kl_coef}")
 
     def scheduled_rate(self, progress):
         """The 'linear' schedule's rate at progress in [0, 1] (fraction of the budget done)."""
@@ -88,7 +96,8 @@ def ppo_update(
 
     evaluate(indices) -> (log_prob (B,), entropy (B,), value (B,), mean (B, A), std (B, A)) for the
     samples at `indices` (the caller holds the inputs). batch: dict with 'actions', 'log_prob',
-    'values', 'returns', 'advantages', 'mean', 'std' over S samples. Returns mean statistics and
+    'values', 'returns', 'advantages', 'mean', 'std' over S samples (and 'anchor_mean',
+    'anchor_std' with config.anchor_kl_coef > 0). Returns mean statistics and
     the (possibly adapted) learning rate. progress: fraction of the run done, for the 'linear'
     schedule (which sets the rate before the update). adapt_rate=False leaves the adaptive
     schedule's rate as it is: for a critic-only update (the actor frozen) the KL is 0, and the
@@ -98,6 +107,12 @@ def ppo_update(
     adv = batch["advantages"]
     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
     stats = {"surrogate": 0.0, "value": 0.0, "entropy": 0.0, "kl": 0.0}
+    anchored = config.anchor_kl_coef > 0
+    if anchored:
+        missing = [k for k in ("anchor_mean", "anchor_std") if k not in batch]
+        if missing:
+            raise ValueError(f"PPOConfig.anchor_kl_coef > 0 needs the batch's {missing}")
+        stats["anchor_kl"] = 0.0
     updates = 0
     lr = optimizer.param_groups[0]["lr"]
     if config.schedule == "linear" and progress is not None:
@@ -122,6 +137,12 @@ def ppo_update(
             else:
                 value_loss = ((value - ret) ** 2).mean()
             loss = surrogate + config.value_coef * value_loss - config.entropy_coef * entropy.mean()
+            if anchored:
+                anchor_kl = _gaussian_kl(
+                    batch["anchor_mean"][idx], batch["anchor_std"][idx], mean, std
+                ).mean()
+                loss = loss + config.anchor_kl_coef * anchor_kl
+                stats["anchor_kl"] += anchor_kl.item()
             optimizer.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(parameters, config.max_grad_norm)

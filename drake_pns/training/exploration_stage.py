@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from drake_pns.bundle import make_estimator, make_exploration_policy
-from drake_pns.config import EnvConfig, VecEnvConfig, dump_config
+from drake_pns.config import ConfigError, EnvConfig, VecEnvConfig, dump_config
 from drake_pns.io import atomic_open
 from drake_pns.learning.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 from drake_pns.learning.estimator import EstimatorEnsemble, exploration_reward, motion_bonus
@@ -134,6 +134,12 @@ class ExplorationConfig:
     """Also write the logged scalars as TensorBoard events (run folder's tb/)."""
     error_from_step: int = 24
     """Per-property RMSE is logged over episode steps >= this (1 s), when exploration had time."""
+
+    def __post_init__(self):
+        if self.ppo.anchor_kl_coef > 0:
+            raise ConfigError(
+                "ExplorationConfig.ppo.anchor_kl_coef: the anchor exists for the task policy only"
+            )
 
 
 @dataclass

@@ -32,6 +32,7 @@ policy reads the last 5 of CartPoleEnv's 4-dim observations and the 4 normalised
 (goal_dim 0); `cartpole_task_policy_config()` holds its PPO settings.
 """
 
+import copy
 import math
 import shutil
 import time
@@ -100,6 +101,11 @@ class TaskPolicyConfig:
     """Episodes per held-out evaluation."""
     eval_seed: int = 999_331
     """Seed of the held-out evaluations' episodes (the same at every evaluation)."""
+    eval_starts: str = "nominal"
+    """Where the held-out evaluations start: "nominal" (the object at its nominal pose, the
+    pusher behind it) or "training" (the training environments' own start distribution:
+    randomised, and the probed starts of vec.env.exploration_start_probability, the states a
+    one-shot episode hands the task policy). The policy still acts deterministically."""
     init_std: float = 1.0
     """Initial action std (normalised units; actions are clipped to [-1, 1])."""
     tensorboard: bool = True
@@ -165,6 +171,8 @@ class TaskPolicyConfig:
             raise ConfigError(
                 f"TaskPolicyConfig.property_input: {self.property_input!r}; one of {', '.join(trainable)}"
             )
+        if self.eval_starts not in ("nominal", "training"):
+            raise ConfigError(f"TaskPolicyConfig.eval_starts: {self.eval_starts!r}; one of nominal, training")
         if self.init_checkpoint_std < 0:
             raise ConfigError(
                 f"TaskPolicyConfig.init_checkpoint_std must be >= 0, got {self.init_checkpoint_std}"
@@ -178,6 +186,13 @@ class TaskPolicyConfig:
                 "TaskPolicyConfig.init_checkpoint and warm_start_steps: start from a checkpoint or "
                 "from the expert, not both"
             )
+        if self.ppo.anchor_kl_coef > 0 and not (self.warm_start_steps or self.init_checkpoint):
+            raise ConfigError(
+                "TaskPolicyConfig.ppo.anchor_kl_coef: the anchor is the policy PPO starts from; "
+                "it needs warm_start_steps or init_checkpoint"
+            )
+        if self.ppo.anchor_kl_coef > 0 and self.recurrent:
+            raise ConfigError("TaskPolicyConfig.ppo.anchor_kl_coef: not with a recurrent policy")
         if self.recurrent and self.property_input != "none":
             raise ConfigError(
                 f"TaskPolicyConfig.recurrent: a recurrent policy reads no property, not {self.property_input!r}"
@@ -239,6 +254,8 @@ class _Run:
     state: _State = field(default_factory=_State)
     estimator_optimizer: torch.optim.Optimizer | None = None
     """The policy's own estimator's ("estimated" only)."""
+    anchor: TaskPolicyNet | None = None
+    """The frozen policy PPO started from (ppo.anchor_kl_coef > 0; run_dir/anchor.pt)."""
 
     @classmethod
     def build(cls, config, run_dir, policy):
@@ -359,6 +376,8 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
         _warm_start(run, vec_cfg.num_workers, log)
     if config.init_checkpoint and run.state.warm_start is None:
         _init_from_checkpoint(run, vec_cfg.num_workers, log)
+    if config.ppo.anchor_kl_coef > 0:
+        _set_anchor(run, log)
     with (
         VecEnv(vec_cfg) as env,
         StageLog(run_dir, config.tensorboard, resume_update=run.state.update) as logger,
@@ -406,6 +425,33 @@ def _warm_start(run, num_workers, log):
         run.policy, run.config, run.run_dir, log=log, estimator_optimizer=run.estimator_optimizer
     )
     _evaluate_start(run, num_workers, report, t_warm, log, "warm start")
+
+
+def _set_anchor(run, log):
+    """run.anchor: the policy PPO starts from, frozen; saved once as run_dir/anchor.pt (before
+    the first update), so a resumed run pulls towards the same policy."""
+    path = run.run_dir / "anchor.pt"
+    if path.is_file():
+        ckpt = load_checkpoint(path, "task_policy", run.config.vec.env.task, run.pset.names)
+        state_dict = ckpt["state_dict"]["policy"]
+    elif run.state.update == 0:
+        state_dict = copy.deepcopy(run.policy.state_dict())
+        save_checkpoint(
+            path,
+            kind="task_policy",
+            task=run.config.vec.env.task,
+            property_names=list(run.pset.names),
+            config={"policy": run.policy.hparams},
+            state_dict={"policy": state_dict},
+        )
+    else:
+        raise ConfigError(
+            f"TaskPolicyConfig.ppo.anchor_kl_coef: resuming at update {run.state.update} without {path}"
+        )
+    run.anchor = copy.deepcopy(run.policy)
+    run.anchor.load_state_dict(state_dict)
+    run.anchor.eval().requires_grad_(False)
+    log(f"anchor: KL towards the starting policy x {run.config.ppo.anchor_kl_coef}")
 
 
 def _init_from_checkpoint(run, num_workers, log):
@@ -526,6 +572,11 @@ def _ppo_step(run, rollout, h0=None):
             return tuple(t.transpose(0, 1) for t in terms)  # env-major, as the batch
     else:
         batch = rollout.samples()
+        if run.anchor is not None:
+            with torch.no_grad():
+                batch["anchor_mean"], batch["anchor_std"], _ = run.anchor(
+                    batch["stack"], batch["props"], batch["goal"]
+                )
 
         def evaluate(idx):
             inputs = (batch[k][idx] for k in ("stack", "props", "goal", "actions"))
@@ -576,6 +627,7 @@ def _held_out(run, num_workers):
         seed=config.eval_seed,
         num_workers=num_workers,
         physics=PhysicsConfig.of(config.vec.env),
+        env=config.vec.env if config.eval_starts == "training" else None,
     )
     run.policy.train()
     state.history.append({"update": state.update, "env_steps": state.env_steps, **result})
@@ -806,15 +858,22 @@ def evaluate_task_policy(
     randomize_initial_state=False,
     deterministic=True,
     physics=PhysicsConfig(),
+    env=None,
 ):
     """Success rate of the privileged task policy (ground-truth properties) over `episodes`
     fresh episodes from `seed`, by the paper's criterion (no shaping bonus counted). A
-    recurrent policy's memory starts with each episode."""
+    recurrent policy's memory starts with each episode. `env`: an EnvConfig of `task` to run
+    as it is (its physics and its start distribution, e.g. the training environments' probed
+    starts) in place of the nominal one that `physics` and `randomize_initial_state` make."""
     from drake_pns.envs.vec_env import VecEnv
 
     pset = property_set(task)
+    if env is None:
+        env = physics.apply(EnvConfig(task=task, randomize_initial_state=randomize_initial_state))
+    elif env.task != task:
+        raise ValueError(f"evaluate_task_policy: env is for {env.task!r}, not {task!r}")
     cfg = VecEnvConfig(
-        env=physics.apply(EnvConfig(task=task, randomize_initial_state=randomize_initial_state)),
+        env=replace(env, mode="task"),
         num_envs=min(num_envs, episodes),
         num_workers=num_workers,
         seed=seed,

@@ -45,6 +45,7 @@ ppo:
   max_learning_rate: 0.01
   schedule: adaptive
   final_fraction: 0.1
+  anchor_kl_coef: 0.0
 rollout_steps: 16
 total_env_steps: 1000000
 checkpoint_every: 10
@@ -52,6 +53,7 @@ success_window: 10
 eval_every: 50
 eval_episodes: 100
 eval_seed: 999331
+eval_starts: nominal
 init_std: 1.0
 tensorboard: true
 reward_scale: 0.1

@@ -49,6 +49,7 @@ task_policy:
     max_learning_rate: 0.001
     schedule: adaptive
     final_fraction: 0.1
+    anchor_kl_coef: 0.0
   rollout_steps: 16
   total_env_steps: 409600
   checkpoint_every: 10
@@ -56,6 +57,7 @@ task_policy:
   eval_every: 10
   eval_episodes: 200
   eval_seed: 999331
+  eval_starts: nominal
   init_std: 1.0
   tensorboard: true
   reward_scale: 0.1
@@ -129,6 +131,7 @@ exploration:
     max_learning_rate: 0.0003
     schedule: adaptive
     final_fraction: 0.1
+    anchor_kl_coef: 0.0
   rollout_steps: 64
   total_env_steps: 400000
   r_estimation: 1.0
