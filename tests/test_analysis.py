@@ -444,3 +444,24 @@ def test_cartpole_sensitivity_of_the_lqr_controller(tmp_path, script, capsys):
     assert set(report["task_policy"]["held_out_all_properties_replaced"]) == {"mid_range", "mirrored"}
     assert sorted(report["files"]) == ["report.json", "sensitivity.json", "sensitivity.png"]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(report["files"])
+
+
+def test_cartpole_coulomb_probe_stiction_and_designs(script, capsys):
+    # the rail's coefficient means Coulomb friction on the rail's normal force: a push below
+    # mu (M + m) g leaves the cart (nearly) where it was, one above accelerates it at about
+    # (F - mu (M + m) g) / (M + m)
+    mod = script("cartpole_coulomb_probe")
+    env = mod.RailCartPole()
+    rows = mod.stiction(env, cases=((0.5, 2.0, 1.0),), fractions=(0.9, 1.5))
+    (_, _, _, _, stuck, _), (_, _, _, _, slid, expected) = rows
+    assert abs(stuck) < 0.002
+    assert expected > 1.0 and slid == pytest.approx(expected, rel=0.08)
+    assert (
+        mod.main(
+            ["--episodes", "1", "--designs", "true,cart_friction_wrong", "--compensation", "sign", "--json"]
+        )
+        == 0
+    )
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(out["success_rate"]["sign"]) == {"true", "cart_friction_wrong"}
+    assert len(out["stiction"]) == 15
