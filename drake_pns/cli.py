@@ -46,10 +46,26 @@ def _check_time_step(time_step):
         EnvConfig(time_step=time_step)
 
 
+def _check_scene(object_joint, time_step, object_feet):
+    """ConfigError for a training scene EnvConfig would reject (e.g. area feet on planar joints)."""
+    from drake_pns.config import EnvConfig
+
+    EnvConfig(object_joint=object_joint, time_step=time_step or 0.0, object_feet=object_feet)
+
+
 def _add_scene_flags(parser, joint_help, step_help, joint_default="planar"):
-    """--object-joint and --time-step: the training scene a command measures (EnvConfig's)."""
+    """--object-joint, --time-step and --object-feet: the training scene a command measures
+    (EnvConfig's); --object-feet defaults as --object-joint does (None: the preset's)."""
     parser.add_argument("--object-joint", choices=["planar", "free"], default=joint_default, help=joint_help)
     parser.add_argument("--time-step", type=_seconds, default=None, metavar="SECONDS", help=step_help)
+    parser.add_argument(
+        "--object-feet",
+        choices=["rings", "area"],
+        default=None if joint_default is None else "rings",
+        help="the free training object's contact spheres (EnvConfig.object_feet): rings (shipped) or area "
+        "(evenly spread, with a mid-height pusher band); default "
+        + ("the preset's" if joint_default is None else "rings"),
+    )
 
 
 def _seconds(text):
@@ -74,7 +90,9 @@ def cmd_check_physics(args):
         physics[task] = (
             args.object_joint or preset.object_joint,
             args.time_step if args.time_step is not None else (preset.time_step or None),
+            args.object_feet or preset.object_feet,
         )
+        _check_scene(*physics[task])
     result = check_physics(
         tasks=tasks,
         progress=lambda m: print(m, file=sys.stderr, flush=True),
@@ -129,10 +147,16 @@ def cmd_calibrate(args):
     from drake_pns.scene.restitution_calibration import calibrate_all
 
     _check_time_step(args.time_step)
+    _check_scene(args.object_joint, args.time_step, args.object_feet)
     fidelities = ("training", "hifi") if args.scene == "all" else (args.scene,)
     tasks = [args.task] if args.task else ["striking", "edge_pushing"]
     calibrate_all(
-        tasks, fidelities, progress=progress, object_joint=args.object_joint, time_step=args.time_step
+        tasks,
+        fidelities,
+        progress=progress,
+        object_joint=args.object_joint,
+        time_step=args.time_step,
+        object_feet=args.object_feet,
     )
     return 0
 
@@ -148,6 +172,8 @@ def cmd_bench(args):
         physics = replace(physics, object_joint=args.object_joint)
     if args.time_step is not None:
         physics = replace(physics, time_step=args.time_step)
+    if args.object_feet is not None:
+        physics = replace(physics, object_feet=args.object_feet)
     result = bench_env(
         args.task,
         num_envs=args.num_envs,

@@ -17,6 +17,7 @@ from drake_pns.layout import CONTROL_HZ
 from drake_pns.tasks import CARTPOLE, TASKS
 
 OBJECT_JOINTS = ("planar", "free")  # EnvConfig.object_joint: the training object's joints
+OBJECT_FEET = ("rings", "area")  # EnvConfig.object_feet: the free training object's contact feet
 
 
 def _divides(step, period):
@@ -101,6 +102,14 @@ class EnvConfig:
     planar joints: no roll or pitch, contact loads shared equally by its feet whatever the CoM)
     or 'free' (a 6-DoF body on a disc/grid of contact spheres: the loads follow the CoM; a
     tipped object ends the episode as a failure)."""
+    object_feet: str = "rings"
+    """The free training object's contact spheres (scene/training.py, docs/PHYSICS.md): 'rings'
+    (the shipped checkpoints': the puck on rings reaching its rim, the box on a 3 x 3 grid to its
+    edges; the pusher touches the object's whole side) or 'area' (spread evenly over the
+    footprint, so the table's friction acts about the CoM with the hydroelastic scene's lever
+    arm, and a thin band at mid-height is all the pusher touches, where the hydroelastic
+    contact's centroid lies). 'area' needs object_joint 'free' and its own restitution
+    calibration."""
     arm_response: bool = False
     """The pusher answers its commands as the deployed iiwa's tip does (delay, speed ceiling per
     lane and direction, acceleration: scene/arm_response.py, measured by `pns calibrate arm` into
@@ -120,6 +129,14 @@ class EnvConfig:
         if self.object_joint not in OBJECT_JOINTS:
             raise ConfigError(
                 f"EnvConfig.object_joint: unknown {self.object_joint!r}; use {' or '.join(OBJECT_JOINTS)}"
+            )
+        if self.object_feet not in OBJECT_FEET:
+            raise ConfigError(
+                f"EnvConfig.object_feet: unknown {self.object_feet!r}; use {' or '.join(OBJECT_FEET)}"
+            )
+        if self.object_feet != "rings" and self.object_joint != "free":
+            raise ConfigError(
+                f"EnvConfig.object_feet: {self.object_feet!r} feet need object_joint 'free', not {self.object_joint!r}"
             )
         if self.time_step < 0 or (self.time_step > 0 and not _divides(self.time_step, 1.0 / CONTROL_HZ)):
             raise ConfigError(
@@ -220,11 +237,14 @@ class PhysicsConfig:
     """Training plant's time step [s]; 0 = 1/72 s."""
     arm_response: bool = False
     """The training pusher answers commands as the deployed arm (EnvConfig.arm_response)."""
+    object_feet: str = "rings"
+    """The free object's contact spheres and pusher contact (EnvConfig.object_feet)."""
 
     def __post_init__(self):
-        EnvConfig(object_joint=self.object_joint, time_step=self.time_step)  # the same checks
+        # the same checks
+        EnvConfig(object_joint=self.object_joint, time_step=self.time_step, object_feet=self.object_feet)
 
-    FIELDS = ("object_joint", "time_step", "arm_response")
+    FIELDS = ("object_joint", "time_step", "arm_response", "object_feet")
 
     def apply(self, env):
         """`env` (an EnvConfig) with this physics."""

@@ -161,8 +161,9 @@ def test_striking_preset_physics_slides_within_3_percent_at_0_6_and_1_m_per_s():
 
 
 def test_pns_check_physics_checks_each_tasks_preset_scene_unless_told(monkeypatch, capsys):
-    """Without --object-joint / --time-step each task's training scene is the one its pipeline
-    preset trains on; a flag applies to every task."""
+    """Without --object-joint / --time-step / --object-feet each task's training scene is the
+    one its pipeline preset trains on; a flag applies to every task; area feet on planar joints
+    are a usage error."""
     from drake_pns import cli
     from drake_pns.training.pipeline import PipelineConfig
 
@@ -171,15 +172,20 @@ def test_pns_check_physics_checks_each_tasks_preset_scene_unless_told(monkeypatc
         checks, "check_physics", lambda **kw: seen.append(kw["physics"]) or {"passed": True, "scenes": {}}
     )
     assert cli.main(["check-physics", "--json"]) == 0
-    for task, (joint, step) in seen[0].items():
+    for task, (joint, step, feet) in seen[0].items():
         preset = PipelineConfig.for_task(task).physics
         assert joint == preset.object_joint and step == (preset.time_step or None)
-    assert seen[0]["striking"] == ("free", pytest.approx(1 / 168))
+        assert feet == preset.object_feet
+    assert seen[0]["striking"] == ("free", pytest.approx(1 / 168), "rings")
     assert (
         cli.main(["check-physics", "--task", "striking", "--object-joint", "planar", "--time-step", "1/144"])
         == 0
     )
-    assert seen[1] == {"striking": ("planar", pytest.approx(1 / 144))}
+    assert seen[1] == {"striking": ("planar", pytest.approx(1 / 144), "rings")}
+    assert cli.main(["check-physics", "--task", "edge_pushing", "--object-feet", "area"]) == 0
+    assert seen[2] == {"edge_pushing": ("free", pytest.approx(1 / 168), "area")}
+    assert cli.main(["check-physics", "--object-joint", "planar", "--object-feet", "area"]) == 2
+    assert len(seen) == 3 and "need object_joint 'free'" in capsys.readouterr().err
 
 
 def test_free_body_readings_from_the_state_equal_drakes_pose_and_velocity():
@@ -208,3 +214,52 @@ def test_free_body_readings_from_the_state_equal_drakes_pose_and_velocity():
         )
         assert sim.object_tilt_deg() == pytest.approx(tilt, abs=1e-6) and tilt > 0.5
         assert sim.object_height() == pytest.approx(X.translation()[2], abs=1e-12)
+
+
+@pytest.fixture(scope="module")
+def area_puck():
+    return SceneSim("striking", "training", object_joint="free", object_feet="area", time_step=1.0 / 168.0)
+
+
+def test_area_feet_put_the_table_friction_about_the_com_where_the_hydroelastic_puck_has_it(
+    free_puck, area_puck, hifi_puck
+):
+    """EnvConfig.object_feet "area": the lever arm of the table's friction about the CoM, CoM
+    centred and at the largest offset, within 15 % of the hydroelastic puck's (measured
+    26.5 / 11.6 mm, docs/PHYSICS.md), where the rim-heavy rings are 12 % / 65 % too far out."""
+    for com_y in (0.0, 0.028):
+        reference = checks.friction_radius_about_com(hifi_puck, com_y)
+        area = checks.friction_radius_about_com(area_puck, com_y)
+        rings = checks.friction_radius_about_com(free_puck, com_y)
+        assert abs(area - reference) < 0.15 * reference
+        assert abs(area - reference) < abs(rings - reference)
+
+
+def test_area_feet_turn_a_centred_poke_as_in_the_hydroelastic_scene(area_puck, hifi_puck):
+    # the 28 mm CoM across the 0.3 m/s centred poke: 153-177 deg for 24-96 area-uniform feet
+    # against the reference's 176 (docs/PHYSICS.md), the rings 131
+    com_y = STRIKING.high[STRIKING.index("com_y")]
+    turn, _, _ = checks.push_to_rest(area_puck, com_y, 0.3, 0.5)
+    reference, _, _ = checks.push_to_rest(hifi_puck, com_y, 0.3, 0.5)
+    assert abs(turn - reference) < 25.0
+
+
+def test_the_pusher_touches_the_area_puck_only_in_its_mid_height_band(area_puck):
+    from drake_pns.scene.training import PUSHER_BAND_HEIGHT
+
+    sim = area_puck
+    sim.reset(_props(), (0.0, 0.0, 0.0), (-0.06, 0.0))
+    pusher = set(sim.slot.scene.pusher.geometries)
+    heights = []
+    for _ in range(12):
+        sim.command((0.3, 0.0))
+        sim.advance(1.0 / 24.0)
+        results = sim.plant.get_contact_results_output_port().Eval(sim.plant_context)
+        for i in range(results.num_point_pair_contacts()):
+            info = results.point_pair_contact_info(i)
+            pair = (info.point_pair().id_A, info.point_pair().id_B)
+            if pusher & set(pair):
+                heights.append(info.contact_point()[2])
+    assert heights, "the pusher never touched the puck"
+    mid = 0.5 * 0.025  # the puck's mid-height above the table [m] (resting on its feet)
+    assert max(abs(z - mid) for z in heights) < PUSHER_BAND_HEIGHT

@@ -44,7 +44,11 @@ class ManipulationEnv(Env):
         if slot is None:
             kwargs = {}
             if fidelity == "training":
-                kwargs = dict(object_joint=config.object_joint, time_step=config.time_step or None)
+                kwargs = dict(
+                    object_joint=config.object_joint,
+                    object_feet=config.object_feet,
+                    time_step=config.time_step or None,
+                )
             self.sim = SceneSim(self.task, fidelity, meshcat=meshcat, **kwargs)
         else:
             self.sim = slot

@@ -40,6 +40,7 @@ class _Group:
             "training",
             copies=size,
             object_joint=env_config.object_joint,
+            object_feet=env_config.object_feet,
             time_step=env_config.time_step or None,
         )
         self.sim.full_reset()

@@ -219,10 +219,14 @@ def compare_com(training, reference):
     }
 
 
-def check_scene(task, fidelity, object_joint="planar", time_step=None):
-    """Every single-scene check; `object_joint` and `time_step` [s] (None: the scene's default)
-    apply to the training scene only."""
-    kwargs = dict(object_joint=object_joint, time_step=time_step) if fidelity == "training" else {}
+def check_scene(task, fidelity, object_joint="planar", time_step=None, object_feet="rings"):
+    """Every single-scene check; `object_joint`, `time_step` [s] (None: the scene's default) and
+    `object_feet` apply to the training scene only."""
+    kwargs = (
+        dict(object_joint=object_joint, time_step=time_step, object_feet=object_feet)
+        if fidelity == "training"
+        else {}
+    )
     sim = SceneSim(task, fidelity, **kwargs)
     pset = property_set(task)
     speed = max(IMPACT_SPEEDS[task])
@@ -249,6 +253,7 @@ def check_scene(task, fidelity, object_joint="planar", time_step=None):
         ],
         "time_step_s": sim.time_step,
         "object_joint": "free" if sim.slot.free else "planar",
+        "object_feet": object_feet if fidelity == "training" else None,
         "com_pushes": pushes,
         "friction_radius_about_com_m": radii,
     }
@@ -261,12 +266,14 @@ def check_physics(
     object_joint="planar",
     time_step=None,
     physics=None,
+    object_feet="rings",
 ):
-    """Every check in every scene; `object_joint` ("planar" or "free") and `time_step` [s] (None:
-    1/72 s) select the training scene, or `physics` {task: (object_joint, time_step)} per task.
+    """Every check in every scene; `object_joint` ("planar" or "free"), `time_step` [s] (None:
+    1/72 s) and `object_feet` ("rings" or "area") select the training scene, or `physics`
+    {task: (object_joint, time_step, object_feet)} per task.
     The CoM comparison (training vs the hydroelastic scene at COM_REFERENCE_TIME_STEP) needs
     both fidelities. The summary's `physics` says which training scene each task got."""
-    physics = {task: (physics or {}).get(task, (object_joint, time_step)) for task in tasks}
+    physics = {task: (physics or {}).get(task, (object_joint, time_step, object_feet)) for task in tasks}
     scenes = {}
     for task in tasks:
         for fidelity in fidelities:
@@ -294,7 +301,7 @@ def check_physics(
             for k, (y, xy, t) in s["com_pushes"].items()
         }
     compared = [s for s in scenes.values() if "com_turn_max_abs_error_deg" in s]
-    joints = [joint for joint, _ in physics.values()]
+    joints = [joint for joint, _, _ in physics.values()]
     summary = {
         "friction_max_rel_error": max(s["friction_max_rel_error"] for s in scenes.values()),
         "slide_max_abs_error_m": max(s["slide_max_abs_error_m"] for s in scenes.values()),
@@ -306,7 +313,9 @@ def check_physics(
             (s["com_friction_radius_max_rel_error"] for s in compared), default=None
         ),
         "object_joint": joints[0] if len(set(joints)) == 1 else "mixed",
-        "physics": {t: {"object_joint": j, "time_step_s": h} for t, (j, h) in physics.items()},
+        "physics": {
+            t: {"object_joint": j, "time_step_s": h, "object_feet": f} for t, (j, h, f) in physics.items()
+        },
         "restitution_max_abs_error": max(s["restitution_max_abs_error"] for s in scenes.values()),
         "max_tilt_deg": max(s["max_tilt_deg"] for s in scenes.values()),
     }

@@ -71,31 +71,36 @@ def save_restitution_maps(maps, path=CALIBRATION_FILE):
     write_json_atomic(path, data)
 
 
-def scene_key(task, fidelity, object_joint="planar", time_step=None):
+def scene_key(task, fidelity, object_joint="planar", time_step=None, object_feet="rings"):
     """The calibration's key of one scene. The restitution a dissipation produces depends on
-    the time step and the object's joints, so every training variant has its own entry: the
-    shipped planar 1/72 s scene keeps the plain `<task>/training`, others are
-    `<task>/training/<joint>@<1/h>Hz` (e.g. `striking/training/free@168Hz`). The hifi scene has
+    the time step, the object's joints and its pusher contact, so every training variant has
+    its own entry: the planar 1/72 s scene keeps the plain `<task>/training`, others are
+    `<task>/training/<joint>@<1/h>Hz` (e.g. `striking/training/free@168Hz`), with `+area` after
+    the joint for object_feet "area" (`striking/training/free+area@168Hz`). The hifi scene has
     one key per task."""
     if fidelity != "training":
         return f"{task}/{fidelity}"
     h = TRAINING_TIME_STEP if not time_step else float(time_step)
     if object_joint == "planar" and abs(h - TRAINING_TIME_STEP) < 1e-12:
         return f"{task}/training"
-    return f"{task}/training/{object_joint}@{1.0 / h:.0f}Hz"
+    feet = "" if object_feet == "rings" else f"+{object_feet}"
+    return f"{task}/training/{object_joint}{feet}@{1.0 / h:.0f}Hz"
 
 
-def load_restitution_map(task, fidelity, path=CALIBRATION_FILE, *, object_joint="planar", time_step=None):
+def load_restitution_map(
+    task, fidelity, path=CALIBRATION_FILE, *, object_joint="planar", time_step=None, object_feet="rings"
+):
     path = Path(path)
     if not path.is_file():
         raise CalibrationError(f"restitution calibration {path} is missing; run `pns calibrate`")
     data = json.loads(path.read_text())
-    key = scene_key(task, fidelity, object_joint, time_step)
+    key = scene_key(task, fidelity, object_joint, time_step, object_feet)
     if key not in data:
         flags = (
             ""
             if key.count("/") < 2
             else f" --object-joint {object_joint} --time-step 1/{1.0 / time_step:.0f}"
+            + ("" if object_feet == "rings" else f" --object-feet {object_feet}")
         )
         raise CalibrationError(f"{path} has no calibration for {key}; run `pns calibrate restitution{flags}`")
     entry = data[key]

@@ -147,21 +147,29 @@ def calibrate_all(
     *,
     object_joint="planar",
     time_step=None,
+    object_feet="rings",
 ):
     """Calibrate every scene and write models/calibration/restitution.json, keeping the
-    entries of scenes not calibrated now. `object_joint` and `time_step` [s] select the training
-    scene's variant (its own key, restitution.scene_key); the hifi scene has one."""
+    entries of scenes not calibrated now. `object_joint`, `time_step` [s] and `object_feet`
+    select the training scene's variant (its own key, restitution.scene_key); the hifi scene
+    has one."""
     maps = {}
     if CALIBRATION_FILE.is_file():  # keep the scenes not re-calibrated now
         for key, entry in json.loads(CALIBRATION_FILE.read_text()).items():
             maps[key] = RestitutionMap(entry["dissipations"], entry["restitutions"], entry.get("meta", {}))
     for task in tasks:
         for fidelity in fidelities:
-            variant = {"object_joint": object_joint, "time_step": time_step} if fidelity == "training" else {}
+            variant = (
+                {"object_joint": object_joint, "time_step": time_step, "object_feet": object_feet}
+                if fidelity == "training"
+                else {}
+            )
             sim = SceneSim(task, fidelity, restitution_map=_FixedDissipation(0.0), **variant)
-            key = scene_key(task, fidelity, object_joint, sim.time_step)
+            key = scene_key(task, fidelity, object_joint, sim.time_step, object_feet)
             maps[key], _ = calibrate(sim, get_task(task).property_set)
             maps[key].meta["object_joint"] = object_joint if fidelity == "training" else "free"
+            if fidelity == "training" and object_feet != "rings":
+                maps[key].meta["object_feet"] = object_feet
             lo, hi = maps[key].e_range
             progress(f"calibrated {key}: e in [{lo:.3f}, {hi:.3f}]")
     save_restitution_maps(maps)

@@ -28,10 +28,12 @@ class SimulationDiverged(RuntimeError):
     """Drake raised during a step, or the state became non-finite."""
 
 
-def _build_scenes(builder, task, fidelity, copies, time_step, object_joint):
+def _build_scenes(builder, task, fidelity, copies, time_step, object_joint, object_feet):
     kwargs = {} if time_step is None else {"time_step": time_step}
     if fidelity == "training":
-        return AddTrainingScenes(builder, task, copies=copies, object_joint=object_joint, **kwargs)
+        return AddTrainingScenes(
+            builder, task, copies=copies, object_joint=object_joint, object_feet=object_feet, **kwargs
+        )
     if copies != 1:
         raise ValueError("only the training scene can hold several copies in one plant")
     return [AddHydroelasticScene(builder, task, **kwargs)]
@@ -39,8 +41,9 @@ def _build_scenes(builder, task, fidelity, copies, time_step, object_joint):
 
 class SceneGroup:
     """`copies` scenes in one diagram and one reusable Simulator. `time_step` [s]: None for the
-    scene's default; `object_joint`: the training object's joints, "planar" or "free"
-    (scene/training.py; the hifi object is always free)."""
+    scene's default; `object_joint`: the training object's joints, "planar" or "free", and
+    `object_feet` its contact spheres, "rings" or "area" (scene/training.py; the hifi object is
+    always free)."""
 
     def __init__(
         self,
@@ -51,12 +54,13 @@ class SceneGroup:
         restitution_map=None,
         time_step=None,
         object_joint="planar",
+        object_feet="rings",
         meshcat=None,
     ):
         if fidelity not in FIDELITIES:
             raise ValueError(f"unknown scene fidelity {fidelity!r}; known: {', '.join(FIDELITIES)}")
         builder = DiagramBuilder()
-        scenes = _build_scenes(builder, task, fidelity, copies, time_step, object_joint)
+        scenes = _build_scenes(builder, task, fidelity, copies, time_step, object_joint, object_feet)
         sources = []
         for i, (_, command) in enumerate(scenes):
             # The command comes from a ConstantVectorSource whose value is a Context parameter:
@@ -77,7 +81,11 @@ class SceneGroup:
         self.task, self.fidelity = task, fidelity
         if restitution_map is None:
             restitution_map = load_restitution_map(
-                task, fidelity, object_joint=object_joint, time_step=scenes[0][0].time_step
+                task,
+                fidelity,
+                object_joint=object_joint,
+                time_step=scenes[0][0].time_step,
+                object_feet=object_feet,
             )
         self.restitution_map = restitution_map
         self._x = None

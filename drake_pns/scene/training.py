@@ -23,6 +23,15 @@ Why this model (measured in docs/PHYSICS.md and by `pns check-physics`):
   CoM turns a poked object as in the hydroelastic scene). It stands on a disc (puck) or grid
   (box) of contact spheres whose support polygon contains every sampled CoM (else it tips at
   rest): FREE_FOOT_RINGS / FREE_BOX_GRID. Measured in docs/PHYSICS.md.
+- Option `object_feet="area"` (EnvConfig.object_feet, with the free object): the contact spheres
+  spread evenly over the footprint (AREA_FEET under the puck on a sunflower spiral, an
+  AREA_BOX_GRID^2 grid of cell centres under the box) instead of rings and edges, because a
+  free object's table friction then acts about its CoM with the hydroelastic scene's lever arm
+  (`pns check-physics`'s com_friction_radius; rim-heavy feet put it up to 1.7 x / 3.8 x too
+  far out); and the pusher touches only a PUSHER_BAND_HEIGHT band at the object's mid-height,
+  where the hydroelastic contact's centroid lies (point contact between the pusher's and the
+  puck's parallel cylinders otherwise lands on the puck's top edge and tilts it). Measured in
+  docs/PHYSICS.md.
 - The pusher is velocity-commanded through an explicit, nearly deadbeat velocity loop
   u = K (v_cmd - v) with K = 0.9 m / h (TAMSI has no implicit PD actuators).
 """
@@ -32,7 +41,9 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.geometry import (
     AddContactMaterial,
+    Box,
     CollisionFilterDeclaration,
+    Cylinder,
     GeometrySet,
     ProximityProperties,
     RoleAssign,
@@ -47,7 +58,7 @@ from pydrake.multibody.plant import (
 from pydrake.multibody.tree import PlanarJoint, PrismaticJoint, SpatialInertia
 from pydrake.systems.primitives import Adder, Gain, MatrixGain
 
-from drake_pns.config import OBJECT_JOINTS
+from drake_pns.config import OBJECT_FEET, OBJECT_JOINTS
 from drake_pns.scene import models
 from drake_pns.tasks import get_task
 
@@ -58,6 +69,13 @@ RING_COUNT = 4  # contact spheres of the planar object's ring
 FREE_FOOT_RINGS = ((0.0, 1), (0.018, 4), (0.037, 7))
 # Free box: a grid of contact spheres, this many per side, spanning the bottom face.
 FREE_BOX_GRID = 3
+# object_feet "area": feet on a sunflower spiral under the puck (equal areas: radius
+# r_max sqrt((i + 0.5) / n), the golden angle apart); 24 or more tip no puck at rest with the
+# largest CoM offset (12-19 tip over), 36 match the reference friction radius within 3 %.
+AREA_FEET = 36
+AREA_BOX_GRID = 6  # feet per side under the box, at the centres of equal cells
+PUSHER_BAND_HEIGHT = 0.004  # [m] the object's pusher-contact band at mid-height (object_feet "area")
+GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))  # [rad]
 CONTACT_SPHERE_RADIUS = 0.003  # [m]
 FOOT_DROP = 0.001  # contact spheres reach this far below the object's collision shape [m]
 FOOT_STIFFNESS = 1e5  # point-contact stiffness of the object-table contact [N/m]
@@ -101,11 +119,22 @@ class TrainingScene:
     origin: tuple = (0.0, 0.0)  # world (x, y) of this copy's table centre [m]
 
 
-def _foot_points(shape, free=False):
+def _foot_points(shape, free=False, layout="rings"):
     """Contact sphere centres in the object frame [m] (layout.ObjectShape `shape`). Planar
     object: a ring of RING_COUNT at 2/3 of a cylinder's radius, the corners of a box. Free
-    object: the rings FREE_FOOT_RINGS under a cylinder, a FREE_BOX_GRID^2 grid under a box."""
+    object: the rings FREE_FOOT_RINGS under a cylinder, a FREE_BOX_GRID^2 grid under a box;
+    with `layout` "area", AREA_FEET on a sunflower spiral to the rim less a sphere radius, or an
+    AREA_BOX_GRID^2 grid of cell centres."""
     z = -0.5 * shape.height - FOOT_DROP + CONTACT_SPHERE_RADIUS
+    if layout == "area":
+        if shape.kind == "cylinder":
+            r_max = shape.size[0] - CONTACT_SPHERE_RADIUS
+            i = np.arange(AREA_FEET)
+            r, a = r_max * np.sqrt((i + 0.5) / AREA_FEET), GOLDEN_ANGLE * i
+            return [(float(x), float(y), z) for x, y in zip(r * np.cos(a), r * np.sin(a))]
+        sx, sy, _ = shape.size
+        cells = (np.arange(AREA_BOX_GRID) + 0.5) / AREA_BOX_GRID - 0.5
+        return [(float(cx * sx), float(cy * sy), z) for cx in cells for cy in cells]
     if shape.kind == "cylinder":
         rings = FREE_FOOT_RINGS if free else ((2.0 * shape.size[0] / 3.0, RING_COUNT),)
         points = []
@@ -141,10 +170,11 @@ def AddPlanarPusher(plant, parser):
     )
 
 
-def AddObject(plant, parser, task, *, planar, feet):
+def AddObject(plant, parser, task, *, planar, feet, layout="rings", scene_graph=None):
     """The task's object (the puck or the box); `planar` adds the no-roll/no-pitch joints,
     `feet` the contact spheres of the training scene (the planar pattern with the joints, the
-    free one without). `task`: a Task or its name."""
+    free one without; `layout` "area": evenly spread, and the pusher band, which copies the
+    shape's proximity properties from `scene_graph`). `task`: a Task or its name."""
     shape = get_task(task).object
     instance = models.AddModel(parser, shape.model_file)
     body = plant.GetBodyByName(shape.body, instance)
@@ -166,11 +196,22 @@ def AddObject(plant, parser, task, *, planar, feet):
             friction=CoulombFriction(FOOT_FRICTION, FOOT_FRICTION),
             properties=props,
         )
-        for i, p in enumerate(_foot_points(shape, free=not planar)):
+        for i, p in enumerate(_foot_points(shape, free=not planar, layout=layout)):
             plant.RegisterCollisionGeometry(
                 body, RigidTransform(p), Sphere(CONTACT_SPHERE_RADIUS), f"foot_{i}", props
             )
         rest += FOOT_DROP
+    if layout == "area":
+        # a thin copy of the shape's side at mid-height, with the shape's proximity properties
+        # (friction and dissipation are set per episode on the pusher-facing geometries)
+        (shape_geometry,) = plant.GetCollisionGeometriesForBody(body)[:1]
+        band_props = ProximityProperties(scene_graph.model_inspector().GetProximityProperties(shape_geometry))
+        band = (
+            Cylinder(shape.size[0], PUSHER_BAND_HEIGHT)
+            if shape.kind == "cylinder"
+            else Box(shape.size[0], shape.size[1], PUSHER_BAND_HEIGHT)
+        )
+        plant.RegisterCollisionGeometry(body, RigidTransform(), band, "pusher_band", band_props)
     return ObjectHandles(
         instance, body, z_joint, planar_joint, (), (), (), rest, FOOT_FRICTION if feet else None
     )
@@ -184,7 +225,8 @@ def _finish_handles(plant, scene_graph, obj, pusher, *, point_contact=False, tab
     inspector = scene_graph.model_inspector()
     obj_geoms = plant.GetCollisionGeometriesForBody(obj.body)
     feet = tuple(g for g in obj_geoms if inspector.GetName(g).split("::")[-1].startswith("foot_"))
-    shape = tuple(g for g in obj_geoms if g not in feet)
+    band = tuple(g for g in obj_geoms if inspector.GetName(g).split("::")[-1] == "pusher_band")
+    shape = tuple(g for g in obj_geoms if g not in feet and g not in band)
     table_body = (
         plant.GetBodyByName("table_top")
         if table_instance is None
@@ -192,20 +234,23 @@ def _finish_handles(plant, scene_graph, obj, pusher, *, point_contact=False, tab
     )
     table = tuple(plant.GetCollisionGeometriesForBody(table_body))
     pusher_geoms = tuple(plant.GetCollisionGeometriesForBody(pusher.body))
-    obj.contact_geometries = shape
+    obj.contact_geometries = band if band else shape
     obj.support_geometries = feet if feet else shape
     obj.table_geometries = table
     pusher.geometries = pusher_geoms
     filters = CollisionFilterDeclaration().ExcludeBetween(
         GeometrySet(list(pusher_geoms)), GeometrySet(list(table))
     )
+    if band:  # the pusher touches the band only, the table the feet only
+        filters.ExcludeBetween(GeometrySet(list(shape)), GeometrySet(list(pusher_geoms)))
+        filters.ExcludeBetween(GeometrySet(list(band)), GeometrySet(list(table)))
     if point_contact:
         filters.ExcludeBetween(GeometrySet(list(shape)), GeometrySet(list(table)))
         if obj.planar_joint is None and feet:
             # The pusher's bottom (3 mm above the table) would catch a foot that reaches the
             # rim and press the free object into the table: only the object's shape touches it.
             filters.ExcludeBetween(GeometrySet(list(pusher_geoms)), GeometrySet(list(feet)))
-        for g in shape + table + pusher_geoms:
+        for g in shape + band + table + pusher_geoms:
             props = ProximityProperties(inspector.GetProximityProperties(g))
             if props.HasGroup("hydroelastic"):
                 props.RemoveProperty("hydroelastic", "compliance_type")
@@ -238,24 +283,33 @@ def AddPusherVelocityLoop(builder, plant, pusher, time_step, suffix=""):
 COPY_SPACING = 3.0  # [m] between the tables of copies sharing one plant (they never touch)
 
 
-def AddTrainingScene(builder, task, *, time_step=TRAINING_TIME_STEP, object_joint="planar"):
+def AddTrainingScene(
+    builder, task, *, time_step=TRAINING_TIME_STEP, object_joint="planar", object_feet="rings"
+):
     """Table + object + planar pusher with the fast contact model. Returns (scene, the
     pusher-velocity command input port)."""
     ((scene, command),) = AddTrainingScenes(
-        builder, task, copies=1, time_step=time_step, object_joint=object_joint
+        builder, task, copies=1, time_step=time_step, object_joint=object_joint, object_feet=object_feet
     )
     return scene, command
 
 
-def AddTrainingScenes(builder, task, *, copies, time_step=TRAINING_TIME_STEP, object_joint="planar"):
+def AddTrainingScenes(
+    builder, task, *, copies, time_step=TRAINING_TIME_STEP, object_joint="planar", object_feet="rings"
+):
     """`copies` independent training scenes in ONE plant, their tables COPY_SPACING apart
     along x. With TAMSI and point contact this is cheaper per environment than one plant each
     (measured: 4 copies cost ~30 % less per environment step than 1; docs/PHYSICS.md), unlike
     SAP/hydroelastic. `object_joint`: "planar" (no roll or pitch) or "free" (a 6-DoF body; see
-    the module docstring). Returns [(scene, command input port)] per copy."""
+    the module docstring); `object_feet`: "rings" or "area" (free only; the module docstring).
+    Returns [(scene, command input port)] per copy."""
     task = get_task(task).name  # an unknown name fails here; the scenes keep the name
     if object_joint not in OBJECT_JOINTS:
         raise ValueError(f"unknown object_joint {object_joint!r}; known: {', '.join(OBJECT_JOINTS)}")
+    if object_feet not in OBJECT_FEET or (object_feet != "rings" and object_joint != "free"):
+        raise ValueError(
+            f"object_feet {object_feet!r} with object_joint {object_joint!r}: 'area' needs 'free'"
+        )
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(
             time_step=time_step,
@@ -275,7 +329,15 @@ def AddTrainingScenes(builder, task, *, copies, time_step=TRAINING_TIME_STEP, ob
             (
                 origin,
                 table,
-                AddObject(plant, parser, task, planar=object_joint == "planar", feet=True),
+                AddObject(
+                    plant,
+                    parser,
+                    task,
+                    planar=object_joint == "planar",
+                    feet=True,
+                    layout=object_feet,
+                    scene_graph=scene_graph,
+                ),
                 AddPlanarPusher(plant, parser),
             )
         )

@@ -23,6 +23,7 @@ vec:
     exploration_start_probability: 0.0
     exploration_start_max_s: 2.5
     object_joint: planar
+    object_feet: rings
     arm_response: false
     time_step: 0.0
   num_envs: 128

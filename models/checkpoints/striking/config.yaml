@@ -3,6 +3,7 @@ seed: 0
 time_cap_s: 2.5
 physics:
   object_joint: free
+  object_feet: rings
   time_step: 0.005952380952380952
   arm_response: true
 task_policy:
@@ -27,6 +28,7 @@ task_policy:
       exploration_start_probability: 0.5
       exploration_start_max_s: 2.5
       object_joint: free
+      object_feet: rings
       arm_response: true
       time_step: 0.005952380952380952
     num_envs: 256
@@ -109,6 +111,7 @@ exploration:
       exploration_start_probability: 0.0
       exploration_start_max_s: 2.5
       object_joint: free
+      object_feet: rings
       arm_response: true
       time_step: 0.005952380952380952
     num_envs: 128
