@@ -60,8 +60,9 @@ def test_preset_resolves_to_the_replace_chain_it_replaced(task):
     # files. Changed on purpose since: the physics section (checked below), envs_per_plant
     # (4 then, 0 = by the scene now) and, for Striking since its free-puck run, the PPO budget
     # (1.5 M then) and the switch floor (1.0 s then; the paper's rule now), and since session 6
-    # the task episodes started from probed scenes (none then); Edge Pushing's since its free-box
-    # run (2026-12-21) and its thresholds' percentile (q 70), below.
+    # the task episodes started from probed scenes (none then), and since session 12 (2026-12-21)
+    # its anchored PPO with an evaluation every 10 updates (the area feet are physics); Edge
+    # Pushing's since its free-box run (2026-12-21) and its thresholds' percentile (q 70), below.
     old = load_config(PipelineConfig, DATA / f"for_task_{task}.yaml")
     preset = PipelineConfig.for_task(task)
     tp, ex = preset.task_policy, preset.exploration
@@ -70,6 +71,8 @@ def test_preset_resolves_to_the_replace_chain_it_replaced(task):
             tp,
             total_env_steps=1_500_000,
             vec=replace(tp.vec, env=replace(tp.vec.env, exploration_start_probability=0.0)),
+            eval_every=50,
+            ppo=replace(tp.ppo, anchor_kl_coef=0.0),
         )
         preset = replace(preset, thresholds=replace(preset.thresholds, min_exploration_time_s=1.0))
     if task == "edge_pushing":  # the free-box run of 2026-12-21: fine-tuned, Striking's exploration
@@ -106,9 +109,11 @@ def test_preset_resolves_to_the_replace_chain_it_replaced(task):
     assert preset_path(task).is_file()
 
 
-def test_striking_trains_on_the_free_puck_at_1_168_s_with_the_arm_response():
+def test_striking_trains_on_the_free_puck_on_area_feet_at_1_168_s_with_the_arm_response():
     physics = PipelineConfig.for_task("striking").physics
-    assert physics == PhysicsConfig(object_joint="free", time_step=1.0 / 168.0, arm_response=True)
+    assert physics == PhysicsConfig(
+        object_joint="free", time_step=1.0 / 168.0, arm_response=True, object_feet="area"
+    )
     resolved = PipelineConfig.for_task("striking").resolved()
     assert PhysicsConfig.of(resolved.task_policy.vec.env) == physics
     assert PhysicsConfig.of(resolved.exploration.vec.env) == physics
@@ -223,7 +228,7 @@ def test_print_config_is_the_resolved_config_with_the_flags_last(tmp_path, capsy
 # What each shipped run was configured with, built independently of its config.yaml. The
 # CartPole run of 2026-12-14 asked for 4 copies per plant (envs_per_plant's default then).
 def _striking_run():
-    # the free-puck run of 2026-12-15 is the preset itself
+    # the area-feet run of 2026-12-21 (session 12) is the preset itself
     return PipelineConfig.for_task("striking").resolved()
 
 

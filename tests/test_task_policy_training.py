@@ -68,8 +68,8 @@ def test_shipped_privileged_policy_succeeds_on_a_fixed_episode_set():
     out = evaluate_task_policy(
         policy, "striking", episodes=8, num_envs=8, seed=0, num_workers=1, physics=physics
     )
-    # measured (free-puck checkpoint of 2026-12-15): 6 of these 8 episodes succeed (0.69
-    # over 500 episodes, README); an untrained policy succeeds in none
+    # measured (area-feet checkpoint of 2026-12-21): 6 of these 8 episodes succeed (0.80
+    # over 500 privileged episodes, README); an untrained policy succeeds in none
     assert out["episodes"] == 8 and out["success_rate"] >= 4 / 8
 
 

@@ -10,6 +10,9 @@ physics:
   time_step: 0.005952380952380952
   # The training pusher answers as the deployed arm (models/calibration/arm_response.json, `pns calibrate arm`).
   arm_response: true
+  # 36 contact spheres spread evenly under the puck and a mid-height pusher band: friction acts about the CoM
+  # with the hydroelastic puck's lever arm (check-physics: CoM turn error 20.6 deg against 97.7, docs/PHYSICS.md).
+  object_feet: area
 task_policy:
   vec:
     env:
@@ -21,12 +24,16 @@ task_policy:
   warm_start_steps: 256000
   # The first 20 PPO updates train only the critic: its untrained noise would move the cloned actor.
   critic_warmup_updates: 20
-  # PPO fine-tuning budget after the warm start [env steps]: cut from 1.5 M, in which PPO never beat the warm start
-  # (planar scene, three configurations; free puck: 0.69 -> 0.63, then 0.76 -> 0.66 at update 50); best.pt stays
-  # the warm start (issue 13).
+  # PPO fine-tuning budget after the warm start [env steps]: 90 updates, 70 of them moving the actor.
   total_env_steps: 368640
   # Held-out episodes per evaluation choosing best.pt: 200, so the warm start is compared more finely.
   eval_episodes: 200
+  # A held-out evaluation every 10 updates: PPO's gains come within the first 30-50 actor updates.
+  eval_every: 10
+  ppo:
+    # KL(clone || policy) x 3 in PPO's loss: without it PPO raised the stochastic policy's training success while
+    # the deterministic one fell (0.765 -> 0.66); with it 0.765 -> 0.82-0.845 (docs/EXPERIMENTS.md, session 12).
+    anchor_kl_coef: 3.0
 exploration:
   vec:
     env:
