@@ -104,8 +104,9 @@ class EnvConfig:
     tipped object ends the episode as a failure)."""
     object_feet: str = "rings"
     """The free training object's contact spheres (scene/training.py, docs/PHYSICS.md): 'rings'
-    (the shipped checkpoints': the puck on rings reaching its rim, the box on a 3 x 3 grid to its
-    edges; the pusher touches the object's whole side) or 'area' (spread evenly over the
+    (the puck on rings reaching its rim, the box on a 3 x 3 grid to its edges; the pusher touches
+    the object's whole side: the shipped Edge Pushing checkpoints', and Striking's until
+    2026-12-21) or 'area' (the shipped Striking checkpoints': spread evenly over the
     footprint, so the table's friction acts about the CoM with the hydroelastic scene's lever
     arm, and a thin band at mid-height is all the pusher touches, where the hydroelastic
     contact's centroid lies). 'area' needs object_joint 'free' and its own restitution

@@ -71,7 +71,8 @@ FREE_FOOT_RINGS = ((0.0, 1), (0.018, 4), (0.037, 7))
 FREE_BOX_GRID = 3
 # object_feet "area": feet on a sunflower spiral under the puck (equal areas: radius
 # r_max sqrt((i + 0.5) / n), the golden angle apart); 24 or more tip no puck at rest with the
-# largest CoM offset (12-19 tip over), 36 match the reference friction radius within 3 %.
+# largest CoM offset (12-19 tip over); 36 give a friction radius about the CoM of 26.4 / 22.4 /
+# 12.7 mm at CoM 0 / 14 / 28 mm against the hydroelastic puck's 26.5 / 21.0 / 11.6.
 AREA_FEET = 36
 AREA_BOX_GRID = 6  # feet per side under the box, at the centres of equal cells
 PUSHER_BAND_HEIGHT = 0.004  # [m] the object's pusher-contact band at mid-height (object_feet "area")
@@ -204,7 +205,7 @@ def AddObject(plant, parser, task, *, planar, feet, layout="rings", scene_graph=
     if layout == "area":
         # a thin copy of the shape's side at mid-height, with the shape's proximity properties
         # (friction and dissipation are set per episode on the pusher-facing geometries)
-        (shape_geometry,) = plant.GetCollisionGeometriesForBody(body)[:1]
+        shape_geometry = plant.GetCollisionGeometriesForBody(body)[0]  # the model file's, parsed first
         band_props = ProximityProperties(scene_graph.model_inspector().GetProximityProperties(shape_geometry))
         band = (
             Cylinder(shape.size[0], PUSHER_BAND_HEIGHT)
