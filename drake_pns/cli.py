@@ -46,6 +46,12 @@ def _check_time_step(time_step):
         EnvConfig(time_step=time_step)
 
 
+def _preset_feet(preset_physics, object_joint):
+    """The preset's object_feet where the object stays free, else "rings" (the only feet of a
+    planar object): --object-joint planar alone does not clash with a preset's area feet."""
+    return preset_physics.object_feet if object_joint == "free" else "rings"
+
+
 def _check_scene(object_joint, time_step, object_feet):
     """ConfigError for a training scene EnvConfig would reject (e.g. area feet on planar joints)."""
     from drake_pns.config import EnvConfig
@@ -87,10 +93,11 @@ def cmd_check_physics(args):
     physics = {}
     for task in tasks:
         preset = PipelineConfig.for_task(task).physics
+        joint = args.object_joint or preset.object_joint
         physics[task] = (
-            args.object_joint or preset.object_joint,
+            joint,
             args.time_step if args.time_step is not None else (preset.time_step or None),
-            args.object_feet or preset.object_feet,
+            args.object_feet or _preset_feet(preset, joint),
         )
         _check_scene(*physics[task])
     result = check_physics(
@@ -169,7 +176,9 @@ def cmd_bench(args):
 
     physics = PipelineConfig.for_task(args.task).physics
     if args.object_joint is not None:
-        physics = replace(physics, object_joint=args.object_joint)
+        physics = replace(
+            physics, object_joint=args.object_joint, object_feet=_preset_feet(physics, args.object_joint)
+        )
     if args.time_step is not None:
         physics = replace(physics, time_step=args.time_step)
     if args.object_feet is not None:

@@ -246,7 +246,12 @@ def test_exploration_starts_need_one_plant_per_environment():
         return replace(tp, vec=replace(tp.vec, env=replace(tp.vec.env, exploration_start_probability=p)))
 
     for physics, ok in (("free", True), ("planar", False)):
-        cfg = replace(preset, task_policy=starts(0.0), physics=replace(preset.physics, object_joint=physics))
+        feet = preset.physics.object_feet if physics == "free" else "rings"  # planar objects have rings only
+        cfg = replace(
+            preset,
+            task_policy=starts(0.0),
+            physics=replace(preset.physics, object_joint=physics, object_feet=feet),
+        )
         if ok:
             replace(cfg, task_policy=starts(0.5))
         else:

@@ -176,7 +176,9 @@ def test_pns_check_physics_checks_each_tasks_preset_scene_unless_told(monkeypatc
         preset = PipelineConfig.for_task(task).physics
         assert joint == preset.object_joint and step == (preset.time_step or None)
         assert feet == preset.object_feet
-    assert seen[0]["striking"] == ("free", pytest.approx(1 / 168), "rings")
+    assert seen[0]["striking"] == ("free", pytest.approx(1 / 168), "area")
+    assert seen[0]["edge_pushing"] == ("free", pytest.approx(1 / 168), "rings")
+    # a planar object has rings only: --object-joint planar drops the preset's area feet
     assert (
         cli.main(["check-physics", "--task", "striking", "--object-joint", "planar", "--time-step", "1/144"])
         == 0
