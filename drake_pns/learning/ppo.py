@@ -51,9 +51,10 @@ class PPOConfig:
     anchor_kl_coef: float = 0.0
     """Ours, not the paper's (0 = off): the loss adds this weight times KL(anchor || policy) per
     sample, the anchor being the policy PPO started from (a warm start or an init checkpoint,
-    frozen): a behaviour-cloning pull towards it that lets PPO move the actor where the return
-    says, not where the critic's noise does. The batch then carries 'anchor_mean' and
-    'anchor_std'."""
+    frozen): a behaviour-cloning pull towards it that keeps PPO's steps near it, so that what PPO
+    improves is also the deterministic policy that is deployed (without it, PPO raised the
+    stochastic policy's success while the deterministic one fell: docs/EXPERIMENTS.md, session
+    12). The batch then carries 'anchor_mean' and 'anchor_std'."""
 
     def __post_init__(self):
         if self.schedule not in ("adaptive", "linear"):
