@@ -140,7 +140,7 @@ def stiction(
 
 
 def run_designs(env, episodes, seed, compensation, only=()):
-    from cartpole_lqr_probe import designs
+    from cartpole_lqr_probe import success_by_design
 
     from drake_pns.envs.cartpole import (
         HORIZON_STEPS,
@@ -152,35 +152,24 @@ def run_designs(env, episodes, seed, compensation, only=()):
         TRACK_LIMIT,
     )
     from drake_pns.envs.cartpole_lqr import lqr_gain
-    from drake_pns.properties import CARTPOLE
 
-    result = {}
-    for name, assumed in designs(CARTPOLE).items():
-        if only and name not in only:
-            continue
-        successes = 0
-        for i in range(episodes):
-            rng = np.random.default_rng([seed, i])
-            props = CARTPOLE.sample(rng)
-            phi0 = rng.uniform(-INITIAL_ANGLE, INITIAL_ANGLE)
-            offset = rng.normal(0.0, OBS_EPISODE_SIGMA)
-            q = assumed(props)
-            gain = lqr_gain((0.0, q[1], q[2], q[3]))  # the rail's friction is not in the linear model
-            coulomb = q[0] * (q[2] + q[3]) * 9.81 if compensation == "sign" else 0.0
-            env.reset(props, (0.0, 0.0, phi0, 0.0))
-            s, ok = env.state(), True
-            for _ in range(HORIZON_STEPS):
-                obs = s + offset + rng.normal(0.0, OBS_STEP_SIGMA)
-                u = -(gain @ obs)[0] * MAX_FORCE
-                if abs(u) > 1.0:
-                    u += math.copysign(coulomb, u)
-                s = env.step(min(max(u, -MAX_FORCE), MAX_FORCE))
-                if abs(s[2]) > POLE_LIMIT or abs(s[0]) > TRACK_LIMIT:
-                    ok = False
-                    break
-            successes += ok
-        result[name] = successes / episodes
-    return result
+    def episode(rng, props, q, phi0):
+        offset = rng.normal(0.0, OBS_EPISODE_SIGMA)
+        gain = lqr_gain((0.0, q[1], q[2], q[3]))  # the rail's friction is not in the linear model
+        coulomb = q[0] * (q[2] + q[3]) * 9.81 if compensation == "sign" else 0.0
+        env.reset(props, (0.0, 0.0, phi0, 0.0))
+        s = env.state()
+        for _ in range(HORIZON_STEPS):
+            obs = s + offset + rng.normal(0.0, OBS_STEP_SIGMA)
+            u = -(gain @ obs)[0] * MAX_FORCE
+            if abs(u) > 1.0:
+                u += math.copysign(coulomb, u)
+            s = env.step(min(max(u, -MAX_FORCE), MAX_FORCE))
+            if abs(s[2]) > POLE_LIMIT or abs(s[0]) > TRACK_LIMIT:
+                return False
+        return True
+
+    return success_by_design(episode, episodes, seed, INITIAL_ANGLE, only)
 
 
 def main(argv=None):

@@ -59,12 +59,13 @@ def designs(pset):
     return out
 
 
-def run_setting(start_angle, max_force, episodes, seed, only=()):
-    from drake_pns.envs.cartpole import CartPoleEnv
+def success_by_design(episode, episodes, seed, start_angle, only=()):
+    """{design: success rate} over `episodes` per design (all of `designs`, or those in
+    `only`); episode i of every design draws from default_rng([seed, i]): the properties, then
+    the start angle phi0 ~ U[-start_angle, start_angle], then whatever `episode(rng, props,
+    assumed, phi0) -> bool` draws (the same objects and noise for every design)."""
     from drake_pns.properties import CARTPOLE
 
-    exact = CartPoleEnv(observation_noise=False, max_force=max_force)
-    noisy = CartPoleEnv(observation_noise=True, max_force=max_force)
     result = {}
     for name, assumed in designs(CARTPOLE).items():
         if only and name not in only:
@@ -74,16 +75,27 @@ def run_setting(start_angle, max_force, episodes, seed, only=()):
             rng = np.random.default_rng([seed, i])
             props = CARTPOLE.sample(rng)
             phi0 = rng.uniform(-start_angle, start_angle)
-            gain = lqr_gain(exact, assumed(props))
-            obs = noisy.reset(rng, properties=props, initial_state=[0.0, 0.0, phi0, 0.0])
-            while True:
-                r = noisy.step([-(gain @ obs)[0]])
-                obs = r.obs
-                if r.terminated or r.truncated:
-                    break
-            successes += bool(r.success)
+            successes += bool(episode(rng, props, assumed(props), phi0))
         result[name] = successes / episodes
     return result
+
+
+def run_setting(start_angle, max_force, episodes, seed, only=()):
+    from drake_pns.envs.cartpole import CartPoleEnv
+
+    exact = CartPoleEnv(observation_noise=False, max_force=max_force)
+    noisy = CartPoleEnv(observation_noise=True, max_force=max_force)
+
+    def episode(rng, props, assumed, phi0):
+        gain = lqr_gain(exact, assumed)
+        obs = noisy.reset(rng, properties=props, initial_state=[0.0, 0.0, phi0, 0.0])
+        while True:
+            r = noisy.step([-(gain @ obs)[0]])
+            obs = r.obs
+            if r.terminated or r.truncated:
+                return r.success
+
+    return success_by_design(episode, episodes, seed, start_angle, only)
 
 
 def main(argv=None):
