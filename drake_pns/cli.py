@@ -38,14 +38,6 @@ def _add_backend_flags(parser):
     )
 
 
-def _check_time_step(time_step):
-    """ConfigError for a --time-step [s] the training plant cannot take (EnvConfig's check)."""
-    if time_step is not None:
-        from drake_pns.config import EnvConfig
-
-        EnvConfig(time_step=time_step)
-
-
 def _preset_feet(preset_physics, object_joint):
     """The preset's object_feet where the object stays free, else "rings" (the only feet of a
     planar object): --object-joint planar alone does not clash with a preset's area feet."""
@@ -53,7 +45,8 @@ def _preset_feet(preset_physics, object_joint):
 
 
 def _check_scene(object_joint, time_step, object_feet):
-    """ConfigError for a training scene EnvConfig would reject (e.g. area feet on planar joints)."""
+    """ConfigError for a training scene EnvConfig would reject: a --time-step [s] the plant cannot
+    take, or area feet on planar joints."""
     from drake_pns.config import EnvConfig
 
     EnvConfig(object_joint=object_joint, time_step=time_step or 0.0, object_feet=object_feet)
@@ -88,7 +81,6 @@ def cmd_check_physics(args):
     from drake_pns.training.pipeline import PipelineConfig
 
     tasks = [args.task] if args.task else ["striking", "edge_pushing"]
-    _check_time_step(args.time_step)
     # each task's training scene as its pipeline preset trains it, unless a flag says otherwise
     physics = {}
     for task in tasks:
@@ -153,7 +145,6 @@ def cmd_calibrate(args):
         return 0
     from drake_pns.scene.restitution_calibration import calibrate_all
 
-    _check_time_step(args.time_step)
     _check_scene(args.object_joint, args.time_step, args.object_feet)
     fidelities = ("training", "hifi") if args.scene == "all" else (args.scene,)
     tasks = [args.task] if args.task else ["striking", "edge_pushing"]
