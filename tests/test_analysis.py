@@ -465,3 +465,26 @@ def test_cartpole_coulomb_probe_stiction_and_designs(script, capsys):
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert set(out["success_rate"]["sign"]) == {"true", "cart_friction_wrong"}
     assert len(out["stiction"]) == 15
+
+
+def test_hydro_friction_radius_refines_towards_the_rigid_body(script):
+    # A rigid disc on a uniform layer resists a spin about its centre at 2R/3, a square at about
+    # 0.765 of its half side; an off-centre CoM gathers the load and shrinks the lever arm
+    mod = script("hydro_friction_radius")
+    from drake_pns.tasks import get_task
+
+    puck, box = get_task("striking").object, get_task("edge_pushing").object
+    assert mod.winkler_radius(puck, 0.0) == pytest.approx(2 * puck.half_extent / 3, rel=0.01)
+    assert mod.winkler_radius(box, 0.0) == pytest.approx(0.7652 * box.half_extent, rel=0.01)
+    rigid = mod.rigid_radii("edge_pushing")
+    assert rigid["0mm"] > rigid["17mm"] > rigid["35mm"] > 0.02
+    pts, tets = mod.layered_mesh(box, 0.02)
+    p = pts[tets]
+    volumes = np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0]) / 6
+    assert (volumes > 0).all() and volumes.sum() == pytest.approx(np.prod(box.size), rel=1e-9)
+    # measured (docs/PHYSICS.md): the shipped hydroelastic box lets the CoM's load gather far
+    # more than a rigid box does (12 mm against 28 mm at the full offset); a 1 cm tetrahedral
+    # mesh of the same box, same pressure model, comes out at about 23 mm
+    shipped = mod.radii("edge_pushing", "shipped")["35mm"]
+    meshed = mod.radii("edge_pushing", "vtk:0.01")["35mm"]
+    assert shipped < 0.6 * rigid["35mm"] and abs(meshed - rigid["35mm"]) < 0.5 * abs(shipped - rigid["35mm"])
