@@ -105,11 +105,11 @@ class EnvConfig:
     object_feet: str = "rings"
     """The free training object's contact spheres (scene/training.py, docs/PHYSICS.md): 'rings'
     (the puck on rings reaching its rim, the box on a 3 x 3 grid to its edges; the pusher touches
-    the object's whole side: the shipped Edge Pushing checkpoints', and Striking's until
-    2026-12-21) or 'area' (the shipped Striking checkpoints': spread evenly over the
-    footprint, so the table's friction acts about the CoM with the hydroelastic scene's lever
-    arm, and a thin band at mid-height is all the pusher touches, where the hydroelastic
-    contact's centroid lies). 'area' needs object_joint 'free' and its own restitution
+    the object's whole side: both tasks' checkpoints until 2026-12-21) or 'area' (both shipped
+    bundles': spread evenly over the footprint, so the table's friction acts about the CoM
+    with the lever arm of the hydroelastic puck and of a rigid box on a uniform layer, and a
+    thin band at mid-height is all the pusher touches, where the hydroelastic contact's
+    centroid lies). 'area' needs object_joint 'free' and its own restitution
     calibration."""
     arm_response: bool = False
     """The pusher answers its commands as the deployed iiwa's tip does (delay, speed ceiling per

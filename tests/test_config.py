@@ -62,7 +62,8 @@ def test_preset_resolves_to_the_replace_chain_it_replaced(task):
     # (1.5 M then) and the switch floor (1.0 s then; the paper's rule now), and since session 6
     # the task episodes started from probed scenes (none then), and since session 12 (2026-12-21)
     # its anchored PPO with an evaluation every 10 updates (the area feet are physics); Edge
-    # Pushing's since its free-box run (2026-12-21) and its thresholds' percentile (q 70), below.
+    # Pushing's since its free-box run (2026-12-21), its thresholds' percentile (q 70) and, since
+    # session 13, its anchored PPO, below.
     old = load_config(PipelineConfig, DATA / f"for_task_{task}.yaml")
     preset = PipelineConfig.for_task(task)
     tp, ex = preset.task_policy, preset.exploration
@@ -84,6 +85,7 @@ def test_preset_resolves_to_the_replace_chain_it_replaced(task):
             eval_episodes=100,
             critic_warmup_updates=0,
             init_checkpoint="",
+            ppo=replace(tp.ppo, anchor_kl_coef=0.0),
         )
         ex = replace(
             ex,
@@ -238,7 +240,7 @@ def _cartpole_run():
 
 
 def _edge_pushing_run():
-    # the free-box run of 2026-12-21 is the preset itself
+    # the area-feet run of 2026-12-21 (session 13) is the preset itself
     return PipelineConfig.for_task("edge_pushing").resolved()
 
 

@@ -177,15 +177,15 @@ def test_pns_check_physics_checks_each_tasks_preset_scene_unless_told(monkeypatc
         assert joint == preset.object_joint and step == (preset.time_step or None)
         assert feet == preset.object_feet
     assert seen[0]["striking"] == ("free", pytest.approx(1 / 168), "area")
-    assert seen[0]["edge_pushing"] == ("free", pytest.approx(1 / 168), "rings")
+    assert seen[0]["edge_pushing"] == ("free", pytest.approx(1 / 168), "area")
     # a planar object has rings only: --object-joint planar drops the preset's area feet
     assert (
         cli.main(["check-physics", "--task", "striking", "--object-joint", "planar", "--time-step", "1/144"])
         == 0
     )
     assert seen[1] == {"striking": ("planar", pytest.approx(1 / 144), "rings")}
-    assert cli.main(["check-physics", "--task", "edge_pushing", "--object-feet", "area"]) == 0
-    assert seen[2] == {"edge_pushing": ("free", pytest.approx(1 / 168), "area")}
+    assert cli.main(["check-physics", "--task", "edge_pushing", "--object-feet", "rings"]) == 0
+    assert seen[2] == {"edge_pushing": ("free", pytest.approx(1 / 168), "rings")}
     assert cli.main(["check-physics", "--object-joint", "planar", "--object-feet", "area"]) == 2
     assert len(seen) == 3 and "need object_joint 'free'" in capsys.readouterr().err
 

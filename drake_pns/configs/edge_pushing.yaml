@@ -6,6 +6,9 @@ task: edge_pushing
 physics:
   # A free box on contact spheres: the table's loads follow the CoM, so friction acts under it (docs/PHYSICS.md).
   object_joint: free
+  # Area-uniform contact feet (6 x 6 cell centres) and a mid-height pusher band: the CoM turns the box as in the
+  # hydroelastic scene (docs/PHYSICS.md, area feet).
+  object_feet: area
   # 1/168 s [s], as Striking: 7 plant steps per control step.
   time_step: 0.005952380952380952
   # The training pusher answers as the deployed arm (models/calibration/arm_response_edge_pushing.json).
@@ -35,6 +38,10 @@ task_policy:
   # Held-out evaluation choosing best.pt every 10 PPO updates, over 200 episodes.
   eval_every: 10
   eval_episodes: 200
+  ppo:
+    # KL(starting policy || policy) x 3 in PPO's loss, as Striking: without it PPO drifted from the warm start
+    # (held-out 0.900 -> 0.905 at update 40 -> 0.855 at 70 on the area-feet box; docs/EXPERIMENTS.md session 13).
+    anchor_kl_coef: 3.0
 exploration:
   vec:
     env:

@@ -26,9 +26,10 @@ Why this model (measured in docs/PHYSICS.md and by `pns check-physics`):
 - Option `object_feet="area"` (EnvConfig.object_feet, with the free object): the contact spheres
   spread evenly over the footprint (AREA_FEET under the puck on a sunflower spiral, an
   AREA_BOX_GRID^2 grid of cell centres under the box) instead of rings and edges, because a
-  free object's table friction then acts about its CoM with the hydroelastic scene's lever arm
-  (`pns check-physics`'s com_friction_radius; rim-heavy feet put it up to 1.7 x / 3.8 x too
-  far out); and the pusher touches only a PUSHER_BAND_HEIGHT band at the object's mid-height,
+  free object's table friction then acts about its CoM with the lever arm of the hydroelastic
+  puck and of a rigid box on a uniform layer (`pns check-physics`'s com_friction_radius,
+  analysis/hydro_friction_radius.py; rim-heavy feet put it up to 1.7 x / 1.5 x too far out);
+  and the pusher touches only a PUSHER_BAND_HEIGHT band at the object's mid-height,
   where the hydroelastic contact's centroid lies (point contact between the pusher's and the
   puck's parallel cylinders otherwise lands on the puck's top edge and tilts it). Measured in
   docs/PHYSICS.md.
@@ -74,6 +75,8 @@ FREE_BOX_GRID = 3
 # largest CoM offset (12-19 tip over); 36 give a friction radius about the CoM of 26.4 / 22.4 /
 # 12.7 mm at CoM 0 / 14 / 28 mm against the hydroelastic puck's 26.5 / 21.0 / 11.6.
 AREA_FEET = 36
+# 6 x 6 under the box: 40.6 / 36.0 / 28.8 mm at CoM 0 / 17.5 / 35 mm, a rigid box on a uniform
+# layer 38.3 / 34.2 / 27.8 (the shipped hydroelastic box 33.7 / 26.2 / 11.1, not converged).
 AREA_BOX_GRID = 6  # feet per side under the box, at the centres of equal cells
 PUSHER_BAND_HEIGHT = 0.004  # [m] the object's pusher-contact band at mid-height (object_feet "area")
 GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))  # [rad]

@@ -3,9 +3,9 @@ seed: 0
 time_cap_s: 2.5
 physics:
   object_joint: free
-  object_feet: rings
   time_step: 0.005952380952380952
   arm_response: true
+  object_feet: area
 task_policy:
   vec:
     env:
@@ -28,7 +28,7 @@ task_policy:
       exploration_start_probability: 0.5
       exploration_start_max_s: 2.5
       object_joint: free
-      object_feet: rings
+      object_feet: area
       arm_response: true
       time_step: 0.005952380952380952
     num_envs: 256
@@ -51,7 +51,7 @@ task_policy:
     max_learning_rate: 0.001
     schedule: adaptive
     final_fraction: 0.1
-    anchor_kl_coef: 0.0
+    anchor_kl_coef: 3.0
   rollout_steps: 16
   total_env_steps: 409600
   checkpoint_every: 10
@@ -111,7 +111,7 @@ exploration:
       exploration_start_probability: 0.0
       exploration_start_max_s: 2.5
       object_joint: free
-      object_feet: rings
+      object_feet: area
       arm_response: true
       time_step: 0.005952380952380952
     num_envs: 128
