@@ -488,3 +488,16 @@ def test_hydro_friction_radius_refines_towards_the_rigid_body(script):
     shipped = mod.radii("edge_pushing", "shipped")["35mm"]
     meshed = mod.radii("edge_pushing", "vtk:0.01")["35mm"]
     assert shipped < 0.6 * rigid["35mm"] and abs(meshed - rigid["35mm"]) < 0.5 * abs(shipped - rigid["35mm"])
+
+
+def test_probe_speed_reports_the_friction_error_per_speed(script, capsys):
+    mod = script("probe_speed")
+    argv = ["--speeds", "0.3", "--envs", "4", "--chunks", "1", "--epochs", "1", "--workers", "1", "--json"]
+    assert mod.main(argv) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    row = out["speeds_m_s"]["0.3"]
+    assert len(row["t_s"]) == len(row["abs_error"]) == len(row["share_above_threshold"]) == 5
+    assert all(0.0 <= e <= 2.0 for e in row["abs_error"]) and all(
+        0.0 <= s <= 1.0 for s in row["share_above_threshold"]
+    )
+    assert mod.main(["--speeds", "2.0"]) == 2

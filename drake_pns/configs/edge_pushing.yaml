@@ -6,8 +6,8 @@ task: edge_pushing
 physics:
   # A free box on contact spheres: the table's loads follow the CoM, so friction acts under it (docs/PHYSICS.md).
   object_joint: free
-  # Area-uniform contact feet (6 x 6 cell centres) and a mid-height pusher band: the CoM turns the box as in the
-  # hydroelastic scene (docs/PHYSICS.md, area feet).
+  # Area-uniform contact feet (6 x 6 cell centres) and a mid-height pusher band: the table's friction acts about an
+  # off-centre CoM within 6 % of a rigid box's lever arm (docs/PHYSICS.md, the last two sections).
   object_feet: area
   # 1/168 s [s], as Striking: 7 plant steps per control step.
   time_step: 0.005952380952380952
