@@ -5,8 +5,8 @@ refinements of it, against a rigid body on a uniform contact layer.
 script asks whether that reference is itself converged. It measures the friction lever arm
 about the CoM (`drake_pns.scene.checks.friction_radius_about_com`: the resting object spun at
 20 rad/s about its CoM, the torque from its spin-down over mu_d m g) at CoM offsets of 0, half
-and the full com_y range, in these variants of the hifi scene (at 0.5 ms: the radius moves by 1 % from there to 1/16000 s;
-the scene's own 2 ms adds about 3 %):
+and the full com_y range, in these variants of the hifi scene (at 0.5 ms: the radius moves by
+1 % from there to 1/16000 s; the scene's own 2 ms adds about 3 %):
 
 - `shipped`: the model file's compliant primitive (Drake's medial-axis mesh), each contact
   polygon one quadrature point (Drake's default, "polygon");
@@ -53,28 +53,24 @@ def winkler_radius(shape, com, n=801):
         X, Y = np.meshgrid(np.linspace(-hx, hx, n), np.linspace(-hy, hy, n))
         inside = np.ones_like(X, dtype=bool)
 
-    def centroid(p):
-        return (p * Y).sum() / p.sum()
+    def solve(pressure, lo, hi):
+        """The member of the family pressure(s) whose centroid is the CoM (the centroid grows
+        monotonically with s on [lo, hi]), by bisection."""
+        for _ in range(60):
+            s = 0.5 * (lo + hi)
+            p = inside * pressure(s)
+            lo, hi = (s, hi) if (p * Y).sum() / p.sum() < com else (lo, s)
+        return p
 
     if com == 0.0:
         p = inside * 1.0
     else:
-        # p = max(0, y - y0) * slope for lift-off, or 1 + k y without it: find the one whose
-        # centroid is the CoM (the centroid grows monotonically along either family)
-        k_hi = 1.0 / np.abs(Y[inside]).max()
-        p = inside * (1.0 + k_hi * Y)
-        if centroid(p) >= com:  # no lift-off: 1 + k y, bisect on k in [0, k_hi]
-            lo, hi = 0.0, k_hi
-            for _ in range(60):
-                k = 0.5 * (lo + hi)
-                lo, hi = (k, hi) if centroid(inside * (1.0 + k * Y)) < com else (lo, k)
-            p = inside * (1.0 + k * Y)
-        else:  # lift-off: max(0, y - y0), bisect on y0
-            lo, hi = Y[inside].min(), Y[inside].max()
-            for _ in range(60):
-                y0 = 0.5 * (lo + hi)
-                lo, hi = (y0, hi) if centroid(inside * np.maximum(0.0, Y - y0)) < com else (lo, y0)
-            p = inside * np.maximum(0.0, Y - y0)
+        k_hi = 1.0 / np.abs(Y[inside]).max()  # 1 + k y stays >= 0 up to this slope
+        edge = inside * (1.0 + k_hi * Y)
+        if (edge * Y).sum() / edge.sum() >= com:  # no lift-off: 1 + k y
+            p = solve(lambda k: 1.0 + k * Y, 0.0, k_hi)
+        else:  # lift-off: max(0, y - y0)
+            p = solve(lambda y0: np.maximum(0.0, Y - y0), Y[inside].min(), Y[inside].max())
     return float((p * np.hypot(X, Y - com)).sum() / p.sum())
 
 
@@ -112,6 +108,7 @@ def layered_mesh(shape, h):
                 for k in range(m)
             ]
         pts2 = np.array(pts2)
+        tri = Delaunay(pts2).simplices
     else:
         hx, hy = shape.size[0] / 2, shape.size[1] / 2
         gx = np.linspace(-hx, hx, max(2, int(round(2 * hx / h)) + 1))
@@ -127,8 +124,6 @@ def layered_mesh(shape, h):
                 (j * n + i, (j + 1) * n + i + 1, (j + 1) * n + i),
             )
         ]
-    if shape.kind == "cylinder":
-        tri = Delaunay(pts2).simplices
     height = shape.height
     zs = np.linspace(-height / 2, height / 2, max(2, int(round(height / h))) + 1)
     m = len(pts2)
@@ -203,7 +198,7 @@ def radii(task, variant, time_step=0.0005):
                 "training",
                 object_joint=physics.object_joint,
                 object_feet=physics.object_feet,
-                time_step=physics.time_step,
+                time_step=physics.time_step or None,  # 0: the scene's default, as check-physics
             )
         else:
             sim = SceneSim(task, "hifi", time_step=time_step)
