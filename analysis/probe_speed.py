@@ -8,9 +8,11 @@ stage's warm start does, and one more chunk, held out, measures the dynamic-fric
 (`--threshold`, the shipped Striking bundle's 0.28), and at the end of the exploration window
 per fifth of the true friction. An episode whose puck leaves the exploration box (0.15 m
 forward) ends as a failure and the next one starts, so fast pokes of slippery pucks count
-against their speed. Nothing is trained for the pipeline; nothing is written.
+against their speed. `--probe soft` measures the soft probe (EnvConfig.probe). Nothing is
+trained for the pipeline; nothing is written.
 
     python analysis/probe_speed.py --speeds 0.3,0.45,0.6 --json
+    python analysis/probe_speed.py --speeds 0.3 --probe soft --epochs 30 --json
 """
 
 import argparse
@@ -21,10 +23,12 @@ from dataclasses import replace
 
 import numpy as np
 
+from drake_pns.config import PROBES
+
 STEPS = (10, 14, 20, 30, 59)  # control steps at which the error is reported (0-based)
 
 
-def measure(speed, env, cfg, *, chunks, epochs, threshold, seed=4242):
+def measure(speed, env, cfg, *, chunks, epochs, threshold, probe_kind="hit", seed=4242):
     """The held-out dynamic-friction error of an estimator trained on probes at `speed` [m/s]."""
     import torch
 
@@ -39,7 +43,7 @@ def measure(speed, env, cfg, *, chunks, epochs, threshold, seed=4242):
     j = pset.index("dynamic_friction")
     dt = get_task("striking").control_dt
     rng = np.random.default_rng(seed)
-    probe = ProbePolicy("striking", env.num_envs, dt, (speed, speed), cfg.probe_angle_range)
+    probe = ProbePolicy("striking", env.num_envs, dt, (speed, speed), cfg.probe_angle_range, probe_kind)
     train = [collect_probe_rollouts(env, probe, rng, EXPLORATION_STEPS, pset) for _ in range(chunks)]
     held = collect_probe_rollouts(env, probe, rng, EXPLORATION_STEPS, pset)
     torch.manual_seed(seed)
@@ -65,6 +69,12 @@ def measure(speed, env, cfg, *, chunks, epochs, threshold, seed=4242):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--speeds", default="0.3,0.45,0.6", help="comma-separated poke speeds [m/s]")
+    ap.add_argument(
+        "--probe",
+        choices=PROBES,
+        default="hit",
+        help="the probe's kind (EnvConfig.probe, envs/scripted.ProbePolicy; 'hit' as before 2026-12-21)",
+    )
     ap.add_argument("--envs", type=int, default=128, help="environments per chunk")
     ap.add_argument("--chunks", type=int, default=8, help="training chunks (envs episodes each)")
     ap.add_argument("--epochs", type=int, default=10)
@@ -81,11 +91,19 @@ def main(argv=None):
         return 2
     cfg = PipelineConfig.for_task("striking").resolved().exploration
     vec = replace(cfg.vec, num_envs=args.envs, num_workers=args.workers, seed=777)
-    out = {"threshold": args.threshold, "speeds_m_s": {}}
+    out = {"threshold": args.threshold, "probe": args.probe, "speeds_m_s": {}}
     with VecEnv(vec) as env:
         for v in speeds:
             t0 = time.perf_counter()
-            row = measure(v, env, cfg, chunks=args.chunks, epochs=args.epochs, threshold=args.threshold)
+            row = measure(
+                v,
+                env,
+                cfg,
+                chunks=args.chunks,
+                epochs=args.epochs,
+                threshold=args.threshold,
+                probe_kind=args.probe,
+            )
             out["speeds_m_s"][str(v)] = {**row, "wall_s": round(time.perf_counter() - t0, 1)}
             print(f"{v} m/s: {json.dumps(out['speeds_m_s'][str(v)])}", flush=True)
     if args.json:

@@ -30,6 +30,10 @@ class ConfigError(ValueError):
     """A config file or override with an unknown key or a bad value."""
 
 
+PROBES = ("hit", "soft")
+"""The canonical probe's kinds (EnvConfig.probe, envs/scripted.ProbePolicy)."""
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """One training environment (Striking, Edge Pushing or CartPole). Reasons for the values
@@ -97,6 +101,12 @@ class EnvConfig:
     horizon). Needs one plant per environment (the free object's default)."""
     exploration_start_max_s: float = 2.5
     """Longest probe before an exploration start [s] (the exploration time cap)."""
+    probe: str = "hit"
+    """The canonical probe (envs/scripted.ProbePolicy), where exploration starts begin and the
+    exploration stage's warm start imitates and trains the estimator on: 'hit' (the pusher
+    drives into the object at the probe speed; every checkpoint until 2026-12-21) or 'soft' (it
+    touches the object at a creep and speeds up in contact, so the object's slide does not
+    depend on its restitution). Set it as PipelineConfig.probe for a whole run."""
     object_joint: str = "planar"
     """Training scene's object (scene/training.py, docs/PHYSICS.md): 'planar' (z prismatic +
     planar joints: no roll or pitch, contact loads shared equally by its feet whatever the CoM)
@@ -152,6 +162,8 @@ class EnvConfig:
             raise ConfigError(
                 f"EnvConfig.exploration_start_max_s must be >= 0, got {self.exploration_start_max_s}"
             )
+        if self.probe not in PROBES:
+            raise ConfigError(f"EnvConfig.probe: {self.probe!r}; one of {', '.join(PROBES)}")
         if self.exploration_max_forward < 0:
             raise ConfigError(
                 f"EnvConfig.exploration_max_forward must be >= 0, got {self.exploration_max_forward}"

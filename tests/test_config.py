@@ -130,6 +130,17 @@ def test_physics_set_in_a_stage_environment_is_an_error(tmp_path):
         load_pipeline_config("edge_pushing", [path])
 
 
+def test_the_probe_is_one_setting_for_both_stages(tmp_path):
+    resolved = replace(PipelineConfig.for_task("striking"), probe="soft").resolved()
+    assert resolved.task_policy.vec.env.probe == resolved.exploration.vec.env.probe == "soft"
+    assert PipelineConfig.for_task("edge_pushing").resolved().exploration.vec.env.probe == "hit"
+    path = _write(tmp_path, "p.yaml", "exploration:\n  vec:\n    env:\n      probe: soft\n")
+    with pytest.raises(ConfigError, match="exploration.vec.env.probe.*set probe for the whole run"):
+        load_pipeline_config("edge_pushing", [path])
+    with pytest.raises(ConfigError, match="PipelineConfig.probe: 'gentle'; one of hit, soft"):
+        load_pipeline_config("edge_pushing", [_write(tmp_path, "q.yaml", "probe: gentle\n")])
+
+
 def _write(tmp_path, name, text):
     path = tmp_path / name
     path.write_text(text)

@@ -80,6 +80,46 @@ def test_probe_pushes_stops_and_the_puck_slides_by_its_dynamic_friction():
     assert 0.02 < x_high[-1] < x_low[-1] < 0.15
 
 
+def _slide(kind, mu_d, restitution):
+    """The puck's travel [m] under one probe of `kind` in Striking's training scene (its preset's
+    physics: the free puck on area feet at 1/168 s, the arm's response), from rest to rest."""
+    from drake_pns.envs.drake_env import ManipulationEnv
+    from drake_pns.training.pipeline import PipelineConfig
+
+    env_cfg = PipelineConfig.for_task("striking").resolved().exploration.vec.env
+    env = ManipulationEnv(
+        replace(
+            env_cfg, observation_noise=False, object_xy_noise=0.0, pusher_xy_noise=0.0, object_yaw_range=0.0
+        )
+    )
+    props = STRIKING.nominal().copy()
+    for name, value in (("dynamic_friction", mu_d), ("static_friction", mu_d), ("restitution", restitution)):
+        props[STRIKING.index(name)] = value
+    props[STRIKING.index("mass")] = 0.2
+    rng = np.random.default_rng(0)
+    obs = env.reset(rng, properties=props)
+    probe = ProbePolicy("striking", 1, env.control_dt, kind=kind)
+    probe.resample(rng, obs[None], np.array([True]))
+    x0 = env.sim.object_pose()[0]
+    for _ in range(40):
+        env.apply_action(probe()[0])
+        env.sim.advance(env.control_dt)
+    return env.sim.object_pose()[0] - x0
+
+
+def test_the_soft_probe_reads_friction_without_the_restitution():
+    # A hit at 0.3 m/s launches the puck at up to (1 + e) x the pusher's speed: measured, a mu_d
+    # 0.1 puck travels 6.2 cm at e = 0 and 9.1 cm at e = 0.16. The soft probe touches at 0.1 m/s
+    # and speeds up in contact, so the puck leaves at the pusher's speed: 7.19 cm at both.
+    assert _slide("hit", 0.1, 0.16) - _slide("hit", 0.1, 0.0) > 0.02
+    soft = [_slide("soft", 0.1, e) for e in (0.0, 0.16)] + [_slide("soft", 0.25, e) for e in (0.0, 0.16)]
+    assert abs(soft[0] - soft[1]) < 1e-3 and abs(soft[2] - soft[3]) < 1e-3
+    assert soft[0] - soft[2] > 0.02  # and friction still shows: v^2 / (2 mu g), 4.6 cm against 1.8 cm
+    assert soft[0] < 0.15  # inside Striking's exploration box
+    with pytest.raises(ValueError, match="kind: 'tap'"):
+        ProbePolicy("striking", 1, 1 / 24, kind="tap")
+
+
 def test_imitation_fits_the_probe_actions():
     torch.manual_seed(0)
     T, N = 20, 6

@@ -124,7 +124,7 @@ class ManipulationEnv(Env):
         if not self._owns_sim:
             raise RuntimeError("an exploration start needs the environment's own plant (envs_per_plant 1)")
         steps = int(rng.integers(0, self._task.control_steps(self.config.exploration_start_max_s) + 1))
-        probe = ProbePolicy(self._task, 1, self.control_dt)
+        probe = ProbePolicy(self._task, 1, self.control_dt, kind=self.config.probe)
         first = true_observation(self.sim.object_pose(), self.sim.pusher_xy())
         probe.resample(rng, first[None], np.array([True]))
         try:

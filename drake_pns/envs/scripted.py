@@ -6,6 +6,7 @@ towards the target at a fixed speed."""
 import numpy as np
 
 from drake_pns import layout
+from drake_pns.config import PROBES
 from drake_pns.tasks import get_task
 
 POKE_SPEED = 0.3  # [m/s]
@@ -74,6 +75,16 @@ well behind the object (measured: an explorer that stayed at the puck after its 
 one-shot success of one that backed off, 0.48 vs 0.64)."""
 
 
+PROBE_SOFT_GAP = 0.01
+"""Soft probe (EnvConfig.probe "soft"): the fast approach stops this short of contact [m]."""
+PROBE_CREEP_SPEED = 0.1
+"""Soft probe: the speed at which the pusher closes the last gap and touches the object [m/s]."""
+PROBE_RAMP_STEPS = 4
+"""Soft probe: control steps over which the pusher, in contact, speeds up from the creep to the
+probe speed before it stops dead (at 0.3 m/s it carries the object 3.75 cm; over 2 steps the
+object's slide still depends on its restitution, measured)."""
+
+
 class ProbePolicy:
     """Open-loop pokes, one per episode, batched (numpy): from the episode's first observation
     the pusher drives towards the object centre (direction rotated by `angle` [rad]) at `speed`
@@ -81,17 +92,29 @@ class ProbePolicy:
     object slides free and decelerates by its dynamic friction alone; after PROBE_PAUSE_STEPS
     it backs off along the same line at PROBE_RETREAT_SPEED to where it started, then stays.
     `speed` and `angle` are per environment; `resample` draws new ones for the environments
-    whose episode restarts."""
+    whose episode restarts.
 
-    def __init__(self, task, num_envs, control_dt, speed_range=(PROBE_SPEED, PROBE_SPEED), angle_range=0.0):
+    `kind` "soft": the pusher touches the object at PROBE_CREEP_SPEED (the fast approach stops
+    PROBE_SOFT_GAP short of contact) and speeds up to `speed` in contact over PROBE_RAMP_STEPS
+    before it stops dead. The object then leaves at the pusher's speed, not at up to (1 + e)
+    times it, so its slide, v^2 / (2 mu_d g), reads the friction without the restitution in it
+    (at 0.3 m/s a "hit" slides a mu_d 0.1 puck of e = 0.16 47 % further than one of e = 0, a
+    soft probe the same to the tenth of a millimetre; docs/EXPERIMENTS.md, session 14)."""
+
+    def __init__(
+        self, task, num_envs, control_dt, speed_range=(PROBE_SPEED, PROBE_SPEED), angle_range=0.0, kind="hit"
+    ):
         task = get_task(task)
+        if kind not in PROBES:
+            raise ValueError(f"ProbePolicy kind: {kind!r}; one of {', '.join(PROBES)}")
         self.max_speed = task.layout.max_pusher_speed
         self.reach = task.object.half_extent + layout.PUSHER_RADIUS
         self.dt = control_dt
         self.speed_range, self.angle_range = tuple(speed_range), float(angle_range)
+        self.kind = kind
         self.direction = np.zeros((num_envs, 2))
-        self.push_steps = np.zeros(num_envs, dtype=int)
-        self.retreat_steps = np.zeros(num_envs, dtype=int)
+        self.schedule = np.zeros((num_envs, 0))  # signed speed along `direction` per step [m/s]
+        self.push_steps = np.zeros(num_envs, dtype=int)  # steps forward, until it stops dead
         self.speed = np.zeros(num_envs)
         self.step_index = np.zeros(num_envs, dtype=int)
 
@@ -107,20 +130,36 @@ class ProbePolicy:
         speed = rng.uniform(*self.speed_range, size=idx.size)
         self.direction[idx] = np.stack([np.cos(ang), np.sin(ang)], axis=1)
         self.speed[idx] = speed
-        self.push_steps[idx] = np.ceil(np.maximum(dist - self.reach + PROBE_PUSH, 0.0) / (speed * self.dt))
-        travelled = self.push_steps[idx] * speed * self.dt
-        self.retreat_steps[idx] = np.round(travelled / (PROBE_RETREAT_SPEED * self.dt))
+        rows = [self._schedule(c, v) for c, v in zip(dist - self.reach, speed)]
+        width = max(self.schedule.shape[1], *(len(r) for r, _ in rows))
+        if width > self.schedule.shape[1]:
+            self.schedule = np.pad(self.schedule, ((0, 0), (0, width - self.schedule.shape[1])))
+        self.schedule[idx] = 0.0
+        for i, (r, push) in zip(idx, rows):
+            self.schedule[i, : len(r)] = r
+            self.push_steps[i] = push
         self.step_index[idx] = 0
+
+    def _schedule(self, contact, speed):
+        """(the signed speeds [m/s] along the probe's line per step, the steps forward) of one
+        probe whose pusher starts `contact` [m] short of touching the object."""
+        dt = self.dt
+        if self.kind == "hit":
+            push = [speed] * int(np.ceil(max(contact + PROBE_PUSH, 0.0) / (speed * dt)))
+        else:
+            fast = int(max(contact - PROBE_SOFT_GAP, 0.0) // (speed * dt))
+            gap = max(contact - fast * speed * dt, 0.0)
+            creep = int(np.ceil(gap / (PROBE_CREEP_SPEED * dt)))
+            ramp = np.linspace(PROBE_CREEP_SPEED, speed, PROBE_RAMP_STEPS + 1)[1:].tolist()
+            push = [speed] * fast + [PROBE_CREEP_SPEED] * creep + ramp
+        retreat = int(np.round(sum(push) * dt / (PROBE_RETREAT_SPEED * dt)))
+        return np.array(push + [0.0] * PROBE_PAUSE_STEPS + [-PROBE_RETREAT_SPEED] * retreat), len(push)
 
     def __call__(self):
         """The normalised actions (n, 2) of the current step; advances each probe by one step."""
-        k, start_back = self.step_index, self.push_steps + PROBE_PAUSE_STEPS
-        pushing = k < self.push_steps
-        back = (k >= start_back) & (k < start_back + self.retreat_steps)
-        v = np.where(
-            pushing[:, None],
-            self.speed[:, None] * self.direction,
-            np.where(back[:, None], -PROBE_RETREAT_SPEED * self.direction, 0.0),
-        )
+        k = self.step_index
+        width = self.schedule.shape[1]
+        s = self.schedule[np.arange(len(k)), np.minimum(k, width - 1)] if width else np.zeros(len(k))
+        s = np.where(k < width, s, 0.0)
         self.step_index += 1
-        return v / self.max_speed
+        return s[:, None] * self.direction / self.max_speed

@@ -96,8 +96,9 @@ class ExplorationConfig:
     violation."""
     warm_start_episodes: int = 0
     """Warm start (ours; 0 = off, the paper's cold start): before PPO, this many scripted probe
-    episodes (envs/scripted.ProbePolicy: one poke at a speed drawn from `probe_speed_range`,
-    direction within +-`probe_angle_range` of the object centre, then the pusher stops dead, the
+    episodes (envs/scripted.ProbePolicy of the kind `vec.env.probe`, PipelineConfig.probe: one
+    poke at a speed drawn from `probe_speed_range`, direction within +-`probe_angle_range` of
+    the object centre, then the pusher stops dead, the
     object slides free, and the pusher backs off to its start) train the estimator for
     `warm_start_epochs` passes of the NLL, and the explorer's actor imitates the canonical probe
     (PROBE_SPEED, straight at the centre) for `warm_start_imitation_steps` steps. Why:
@@ -517,14 +518,15 @@ def _probe_warm_start(env, policy, estimator, opt_est, config, pset, log):
     N, T = env.num_envs, EXPLORATION_STEPS
     rng = np.random.default_rng(np.random.SeedSequence([config.vec.seed, 4242]))
     dt = get_task(pset.task).control_dt
-    probe = ProbePolicy(pset.task, N, dt, config.probe_speed_range, config.probe_angle_range)
+    kind = config.vec.env.probe
+    probe = ProbePolicy(pset.task, N, dt, config.probe_speed_range, config.probe_angle_range, kind)
     n_chunks = max(1, -(-config.warm_start_episodes // N))
     log(
-        f"warm start: {n_chunks * N} probe episodes of {T} steps, then {config.warm_start_epochs} estimator epochs"
+        f"warm start: {n_chunks * N} {kind} probe episodes of {T} steps, then {config.warm_start_epochs} estimator epochs"
     )
     chunks = [collect_probe_rollouts(env, probe, rng, T, pset) for _ in range(n_chunks)]
     held_out = collect_probe_rollouts(env, probe, rng, T, pset)
-    canonical = collect_probe_rollouts(env, ProbePolicy(pset.task, N, dt), rng, T, pset)
+    canonical = collect_probe_rollouts(env, ProbePolicy(pset.task, N, dt, kind=kind), rng, T, pset)
     nll, prior, rmse = _train_and_measure(
         estimator, opt_est, chunks, held_out, config.warm_start_epochs, config, log, "estimator warm start"
     )

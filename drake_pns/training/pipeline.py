@@ -41,6 +41,7 @@ from drake_pns.bundle import (
     weights_id,
 )
 from drake_pns.config import (
+    PROBES,
     ConfigError,
     EnvConfig,
     PhysicsConfig,
@@ -123,6 +124,10 @@ class PipelineConfig:
     """The training scene's physics (object joints, time step, arm response): `resolved()`
     writes it into every stage's environment; the deploy folder records it. Set it here, not
     in a stage's `vec.env`."""
+    probe: str = "hit"
+    """The canonical probe (EnvConfig.probe: 'hit' or 'soft'): the task policy's exploration
+    starts and the exploration stage's warm start use it; `resolved()` writes it into both
+    stages' environments. Set it here, not in a stage's `vec.env`."""
     task_policy: TaskPolicyConfig = TaskPolicyConfig()
     """Stage 1, the privileged task policy."""
     sensitivity: SensitivityConfig = SensitivityConfig()
@@ -150,6 +155,13 @@ class PipelineConfig:
                         f"{stage}.vec.env.{name}: {getattr(env, name)!r} differs from physics.{name} "
                         f"({getattr(self.physics, name)!r}); set physics.{name} for the whole run"
                     )
+            if env.probe not in (EnvConfig().probe, self.probe):
+                raise ConfigError(
+                    f"{stage}.vec.env.probe: {env.probe!r} differs from probe ({self.probe!r}); "
+                    "set probe for the whole run"
+                )
+        if self.probe not in PROBES:
+            raise ConfigError(f"PipelineConfig.probe: {self.probe!r}; one of {', '.join(PROBES)}")
         for stage, cfg in zip(("task_policy", "exploration"), self._resolved_stages()):
             check_plant_copies(cfg.vec, f"{stage}.vec")
 
@@ -162,7 +174,8 @@ class PipelineConfig:
         return load_config(cls, preset_path(task))
 
     def resolved(self):
-        """A copy with the task, the physics and the derived seeds written into every stage's config."""
+        """A copy with the task, the physics, the probe and the derived seeds written into every
+        stage's config."""
         tp, ex = self._resolved_stages()
         return replace(self, task_policy=tp, exploration=ex)
 
@@ -170,11 +183,19 @@ class PipelineConfig:
         ph = self.physics
         tp = self.task_policy
         tp = replace(
-            tp, vec=replace(tp.vec, env=ph.apply(replace(tp.vec.env, task=self.task)), seed=self.seed)
+            tp,
+            vec=replace(
+                tp.vec, env=ph.apply(replace(tp.vec.env, task=self.task, probe=self.probe)), seed=self.seed
+            ),
         )
         ex = self.exploration
         ex = replace(
-            ex, vec=replace(ex.vec, env=ph.apply(replace(ex.vec.env, task=self.task)), seed=self.seed + 1)
+            ex,
+            vec=replace(
+                ex.vec,
+                env=ph.apply(replace(ex.vec.env, task=self.task, probe=self.probe)),
+                seed=self.seed + 1,
+            ),
         )
         return tp, ex
 

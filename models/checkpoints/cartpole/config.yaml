@@ -22,6 +22,7 @@ vec:
     exploration_max_forward: 0.0
     exploration_start_probability: 0.0
     exploration_start_max_s: 2.5
+    probe: hit
     object_joint: planar
     object_feet: rings
     arm_response: false

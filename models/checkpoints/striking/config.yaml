@@ -6,6 +6,7 @@ physics:
   time_step: 0.005952380952380952
   arm_response: true
   object_feet: area
+probe: hit
 task_policy:
   vec:
     env:
@@ -27,6 +28,7 @@ task_policy:
       exploration_max_forward: 0.0
       exploration_start_probability: 0.5
       exploration_start_max_s: 2.5
+      probe: hit
       object_joint: free
       object_feet: area
       arm_response: true
@@ -110,6 +112,7 @@ exploration:
       exploration_max_forward: 0.15
       exploration_start_probability: 0.0
       exploration_start_max_s: 2.5
+      probe: hit
       object_joint: free
       object_feet: area
       arm_response: true
