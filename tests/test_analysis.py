@@ -501,3 +501,22 @@ def test_probe_speed_reports_the_friction_error_per_speed(script, capsys):
         0.0 <= s <= 1.0 for s in row["share_above_threshold"]
     )
     assert mod.main(["--speeds", "2.0"]) == 2
+
+
+def test_threshold_bootstrap_narrows_with_more_episodes(tmp_path, script, capsys):
+    # a clear decline: success 0.9 to 0.3 over the errors, 60 episodes per level
+    levels = np.array([0.0, 0.1, 0.2, 0.3, 0.45, 0.6, 0.8, 1.0])
+    rates = np.clip(0.9 - 0.6 * levels, 0, 1)
+    data = [SensitivityData("dynamic_friction", levels, np.round(60 * rates).astype(int), np.full(8, 60))]
+    path = tmp_path / "sensitivity.json"
+    save_sensitivity(path, sensitivity_thresholds(data))
+    mod = script("threshold_bootstrap")
+    few = mod.bootstrap(path, draws=40, seed=1)["dynamic_friction"]
+    many = mod.bootstrap(path, draws=40, trials_scale=10, seed=1)["dynamic_friction"]
+    assert few["trials_per_level"] == 60 and many["trials_per_level"] == 600
+    assert few["p05"] <= few["median"] <= few["p95"]
+    assert many["p95"] - many["p05"] < 0.6 * (few["p95"] - few["p05"])
+    assert abs(many["median"] - few["threshold"]) < 0.05
+    assert mod.main([str(path), "--draws", "5", "--json"]) == 0
+    assert "dynamic_friction" in json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert mod.main([str(tmp_path / "missing.json")]) == 2
