@@ -98,8 +98,9 @@ class ProbePolicy:
     PROBE_SOFT_GAP short of contact) and speeds up to `speed` in contact over PROBE_RAMP_STEPS
     before it stops dead. The object then leaves at the pusher's speed, not at up to (1 + e)
     times it, so its slide, v^2 / (2 mu_d g), reads the friction without the restitution in it
-    (at 0.3 m/s a "hit" slides a mu_d 0.1 puck of e = 0.16 47 % further than one of e = 0, a
-    soft probe the same to the tenth of a millimetre; docs/EXPERIMENTS.md, session 14)."""
+    (at 0.3 m/s a "hit" carries a mu_d 0.1 puck of e = 0.16 47 % further than one of e = 0, a
+    soft probe both the same distance to a tenth of a millimetre; docs/EXPERIMENTS.md, session
+    14)."""
 
     def __init__(
         self, task, num_envs, control_dt, speed_range=(PROBE_SPEED, PROBE_SPEED), angle_range=0.0, kind="hit"
