@@ -144,22 +144,20 @@ class PipelineConfig:
             )
         if self.time_cap_s <= 0:
             raise ConfigError(f"PipelineConfig.time_cap_s must be > 0, got {self.time_cap_s}")
-        default = PhysicsConfig.of(EnvConfig())
+        # the run-wide settings a stage's vec.env may leave at EnvConfig's default or repeat
+        run_wide = {f"physics.{name}": (name, getattr(self.physics, name)) for name in PhysicsConfig.FIELDS}
+        run_wide["probe"] = ("probe", self.probe)
+        default = EnvConfig()
         for stage, env in (
             ("task_policy", self.task_policy.vec.env),
             ("exploration", self.exploration.vec.env),
         ):
-            for name in PhysicsConfig.FIELDS:
-                if getattr(env, name) not in (getattr(default, name), getattr(self.physics, name)):
+            for key, (name, value) in run_wide.items():
+                if getattr(env, name) not in (getattr(default, name), value):
                     raise ConfigError(
-                        f"{stage}.vec.env.{name}: {getattr(env, name)!r} differs from physics.{name} "
-                        f"({getattr(self.physics, name)!r}); set physics.{name} for the whole run"
+                        f"{stage}.vec.env.{name}: {getattr(env, name)!r} differs from {key} "
+                        f"({value!r}); set {key} for the whole run"
                     )
-            if env.probe not in (EnvConfig().probe, self.probe):
-                raise ConfigError(
-                    f"{stage}.vec.env.probe: {env.probe!r} differs from probe ({self.probe!r}); "
-                    "set probe for the whole run"
-                )
         if self.probe not in PROBES:
             raise ConfigError(f"PipelineConfig.probe: {self.probe!r}; one of {', '.join(PROBES)}")
         for stage, cfg in zip(("task_policy", "exploration"), self._resolved_stages()):
@@ -180,23 +178,12 @@ class PipelineConfig:
         return replace(self, task_policy=tp, exploration=ex)
 
     def _resolved_stages(self):
-        ph = self.physics
-        tp = self.task_policy
-        tp = replace(
-            tp,
-            vec=replace(
-                tp.vec, env=ph.apply(replace(tp.vec.env, task=self.task, probe=self.probe)), seed=self.seed
-            ),
-        )
-        ex = self.exploration
-        ex = replace(
-            ex,
-            vec=replace(
-                ex.vec,
-                env=ph.apply(replace(ex.vec.env, task=self.task, probe=self.probe)),
-                seed=self.seed + 1,
-            ),
-        )
+        def env(stage_env):
+            return self.physics.apply(replace(stage_env, task=self.task, probe=self.probe))
+
+        tp, ex = self.task_policy, self.exploration
+        tp = replace(tp, vec=replace(tp.vec, env=env(tp.vec.env), seed=self.seed))
+        ex = replace(ex, vec=replace(ex.vec, env=env(ex.vec.env), seed=self.seed + 1))
         return tp, ex
 
 
