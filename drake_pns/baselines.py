@@ -379,6 +379,14 @@ def dr_config(ref_config, method, seed, budget, warm_start_cost):
     return replace(tp, **DR_VARIANTS[method], total_env_steps=ppo_steps)
 
 
+def demonstration_cache(config: BaselinesConfig):
+    """Where the methods that start from the expert's (or a teacher's) demonstrations share
+    them: the same seed makes the same calibration and demonstrations for every one of them
+    (drake_pns.training.task_policy.demonstration_key), so they are simulated once. Each method
+    still counts their env steps in its budget; its wall_s then excludes them."""
+    return config.out / "demonstrations"
+
+
 def _dr(method):
     def run(config, ref_config, ref_report, log):
         from drake_pns.bundle import load_bundle, load_task_policy
@@ -396,6 +404,7 @@ def _dr(method):
                 run_dir,
                 resume=(run_dir / "last.pt").exists(),
                 log=log,
+                demonstration_cache=demonstration_cache(config),
             )
             policy = load_task_policy(run_dir / "best.pt", config.task)
             # the task policy acts from step 0; the bundle's other parts are never used
@@ -641,6 +650,7 @@ def _rma(config, ref_config, ref_report, log):
             run_dir / "phase1",
             resume=(run_dir / "phase1" / "last.pt").exists(),
             log=log,
+            demonstration_cache=demonstration_cache(config),
         )
         base = load_task_policy(run_dir / "phase1" / "best.pt", config.task)
         phase1_steps = int(phase1["env_steps"])

@@ -226,6 +226,36 @@ def test_task_policy_warm_start_runs_once_and_resumes(tmp_path):
     assert (tmp_path / "warm_start" / "slide_model.json").stat().st_mtime_ns == before  # not redone
 
 
+def test_a_cached_warm_start_trains_the_same_policy(tmp_path):
+    """The comparisons share one warm start's calibration and demonstrations
+    (demonstration_cache): a run that reads them trains the same weights as the one that made
+    them (on the uncached path) and counts the same env steps; a change of the demonstrations'
+    settings makes new ones, a change of PPO's budget does not."""
+    from drake_pns.training.task_policy import demonstration_key
+
+    cache = tmp_path / "cache"
+    made = train_task_policy(_tiny(64), tmp_path / "a", demonstration_cache=cache, log=lambda m: None)
+    (entry,) = cache.glob("*.pt")
+    read = train_task_policy(_tiny(64), tmp_path / "b", demonstration_cache=cache, log=lambda m: None)
+    assert not made["warm_start"]["demonstrations_cached"] and read["warm_start"]["demonstrations_cached"]
+    assert made["env_steps"] == read["env_steps"]
+    weights = [
+        load_checkpoint(tmp_path / d / "last.pt", "task_policy", "striking", STRIKING.names)["state_dict"]
+        for d in "ab"
+    ]
+    weights = [w["policy"] for w in weights]
+    for name, tensor in weights[0].items():
+        assert torch.equal(tensor, weights[1][name]), name
+    assert (tmp_path / "b" / "warm_start" / "slide_model.json").read_text() == (
+        tmp_path / "a" / "warm_start" / "slide_model.json"
+    ).read_text()
+    teacher = {"teacher": "drake_pns.envs.expert.StrikeExpert"}
+    assert entry.stem == demonstration_key(_tiny(64), teacher)
+    assert demonstration_key(replace(_tiny(64), warm_start_action_noise=0.2), teacher) != entry.stem
+    assert demonstration_key(replace(_tiny(64), vec=replace(_tiny(64).vec, seed=1)), teacher) != entry.stem
+    assert demonstration_key(_tiny(128), teacher) == entry.stem  # PPO's budget is not the warm start's
+
+
 def test_warm_start_is_refused_for_other_tasks(tmp_path):
     cfg = replace(_tiny(64), vec=VecEnvConfig(env=EnvConfig(task="edge_pushing"), num_envs=8, num_workers=1))
     with pytest.raises(ValueError, match="striking only"):

@@ -33,6 +33,8 @@ policy reads the last 5 of CartPoleEnv's 4-dim observations and the 4 normalised
 """
 
 import copy
+import hashlib
+import json
 import math
 import shutil
 import time
@@ -353,9 +355,12 @@ class _Carry:
         self.props, self.goal = normalized_properties(self.pset, extras["properties"]), extras["goal"].float()
 
 
-def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progress=None, log=print):
+def train_task_policy(
+    config: TaskPolicyConfig, run_dir, *, resume=False, progress=None, log=print, demonstration_cache=None
+):
     """Train (the optional expert warm start, then PPO) into run_dir; returns a summary dict.
-    `progress(done_steps, total_steps, info)` is called per update."""
+    `progress(done_steps, total_steps, info)` is called per update; `demonstration_cache`: see
+    warm_start_from_expert (the comparisons share one warm start's demonstrations this way)."""
     from drake_pns.envs.vec_env import VecEnv
 
     run_dir = prepare_run_dir(run_dir, "last.pt", resume)
@@ -373,7 +378,7 @@ def train_task_policy(config: TaskPolicyConfig, run_dir, *, resume=False, progre
     # A resumed run continues with fresh episodes drawn from a seed derived from the update.
     vec_cfg = replace(config.vec, seed=config.vec.seed + 1_000_003 * run.state.update)
     if config.warm_start_steps and run.state.warm_start is None:
-        _warm_start(run, vec_cfg.num_workers, log)
+        _warm_start(run, vec_cfg.num_workers, log, demonstration_cache)
     if config.init_checkpoint and run.state.warm_start is None:
         _init_from_checkpoint(run, vec_cfg.num_workers, log)
     if config.ppo.anchor_kl_coef > 0:
@@ -418,11 +423,16 @@ def eval_summary(state):
     }
 
 
-def _warm_start(run, num_workers, log):
+def _warm_start(run, num_workers, log, demonstration_cache):
     """The expert warm start, its held-out evaluation, and last.pt (and best.pt if it is the best)."""
     t_warm = time.perf_counter()
     report, run.state.warm_start_env_steps = warm_start_from_expert(
-        run.policy, run.config, run.run_dir, log=log, estimator_optimizer=run.estimator_optimizer
+        run.policy,
+        run.config,
+        run.run_dir,
+        log=log,
+        estimator_optimizer=run.estimator_optimizer,
+        demonstration_cache=demonstration_cache,
     )
     _evaluate_start(run, num_workers, report, t_warm, log, "warm start")
 
@@ -637,7 +647,9 @@ def _held_out(run, num_workers):
     return result, better
 
 
-def warm_start_from_expert(policy, config, run_dir, *, log=print, estimator_optimizer=None):
+def warm_start_from_expert(
+    policy, config, run_dir, *, log=print, estimator_optimizer=None, demonstration_cache=None
+):
     """The expert warm start (TaskPolicyConfig.warm_start_steps): calibrate the expert's slide
     model (saved as warm_start/slide_model.json), run it with action noise in the training
     environments, fit the actor's mean to its clean actions (MSE), and set the action std to
@@ -646,7 +658,9 @@ def warm_start_from_expert(policy, config, run_dir, *, log=print, estimator_opti
     first has it fitted to the demonstrations' true properties (warm_start_epochs passes, with
     `estimator_optimizer`), so the actor is cloned on the estimate it will act on. Returns (report, env steps used); the
     demonstrations are seeded from config.vec.seed. The critic is left to PPO's critic-only
-    updates."""
+    updates. `demonstration_cache` (a folder, or None): the calibration and demonstrations are
+    read from there when an earlier warm start made the same ones (demonstration_key), else made
+    and stored there; the result is the same either way, and the env steps count in full."""
     from drake_pns.io import write_json_atomic
 
     task = config.vec.env.task
@@ -656,22 +670,32 @@ def warm_start_from_expert(policy, config, run_dir, *, log=print, estimator_opti
     gen = torch.Generator().manual_seed(config.vec.seed + 31)
     if config.warm_start_teacher:
         teacher, source = _teacher(config)
-        calib_rounds, calib_steps = [], 0
     else:
         if get_task(task) is not STRIKING:
             raise ConfigError(
                 "TaskPolicyConfig.warm_start_steps: the expert warm start exists for striking only, "
                 f"not {task!r} (or name a warm_start_teacher)"
             )
-        from drake_pns.envs.expert import StrikeExpert
+        teacher, source = None, {"teacher": "drake_pns.envs.expert.StrikeExpert"}
+    key = demonstration_key(config, source)
+    cached = _read_demonstrations(demonstration_cache, key)
+    if cached is not None:
+        data, demo, calib = cached["data"], cached["demo"], cached["calibration"]
+        gen.set_state(cached["generator_state"])  # as if this run had drawn the demonstrations' noise
+        log(f"warm start: calibration and demonstrations {key} from {demonstration_cache}")
+    else:
+        calib = None
+        if teacher is None:
+            from drake_pns.envs.expert import StrikeExpert
 
-        model, calib = calibrate_expert(config, log)
+            model, calib = calibrate_expert(config, log)
+            teacher = _ExpertLabels(StrikeExpert(config.vec.num_envs, model))
+        data, demo = _expert_demonstrations(config, teacher, gen)
+        _write_demonstrations(demonstration_cache, key, data, demo, calib, gen.get_state())
+    calib_rounds = calib["rounds"] if calib else []
+    calib_steps = int(sum(r["env_steps"] for r in calib_rounds))
+    if calib:
         write_json_atomic(out / "slide_model.json", calib)
-        teacher = _ExpertLabels(StrikeExpert(config.vec.num_envs, model))
-        source = {"teacher": "drake_pns.envs.expert.StrikeExpert"}
-        calib_rounds = calib["rounds"]
-        calib_steps = int(sum(r["env_steps"] for r in calib_rounds))
-    data, demo = _expert_demonstrations(config, teacher, gen)
     demo_s = time.perf_counter() - t0
     mse, held_out, fitted = _fit_to_demonstrations(policy, config, data, gen, estimator_optimizer, log)
     with torch.no_grad():
@@ -687,6 +711,7 @@ def warm_start_from_expert(policy, config, run_dir, *, log=print, estimator_opti
         "bc_held_out_mse": held_out,
         **fitted,
         "calibration_and_demonstration_s": round(demo_s, 1),
+        "demonstrations_cached": cached is not None,
         "wall_s": round(time.perf_counter() - t0, 1),
     }
     write_json_atomic(out / "report.json", report)
@@ -807,6 +832,64 @@ def _teacher(config):
             f"(property_input {policy.property_input!r}, recurrent {policy.recurrent})"
         )
     return _PolicyLabels(policy), {"teacher": str(path), "teacher_weights_id": weights_id(policy)}
+
+
+DEMONSTRATION_CACHE_VERSION = 1
+"""Part of demonstration_key: raise it when the cache's contents change meaning."""
+
+
+def _demonstration_sources():
+    """The files whose contents make the demonstrations: the environments, scenes, tasks and
+    property sets, the expert, and the model and calibration files under models/ (checkpoints
+    excluded)."""
+    package = Path(__file__).resolve().parents[1]
+    models = package.parent / "models"
+    files = [*package.glob("envs/*.py"), *package.glob("scene/*.py")]
+    files += [package / n for n in ("config.py", "layout.py", "properties.py", "tasks.py")]
+    files += [*models.glob("*.sdf"), *models.glob("calibration/*.json")]
+    return sorted(files)
+
+
+def demonstration_key(config, teacher):
+    """Short hash of everything a warm start's calibration and demonstrations depend on: the
+    training environments (config.vec, seed included), the warm start's steps, noise and
+    calibration episodes, the teacher (`teacher`: its report entries, a checkpoint's weights id)
+    and the source and model files that simulate them (_demonstration_sources)."""
+    h = hashlib.sha256()
+    spec = {
+        "version": DEMONSTRATION_CACHE_VERSION,
+        "vec": asdict(config.vec),
+        "steps": config.warm_start_steps,
+        "noise": config.warm_start_action_noise,
+        "calibration_episodes": None if config.warm_start_teacher else config.warm_start_calibration_episodes,
+        "teacher": teacher,
+    }
+    h.update(json.dumps(spec, sort_keys=True, default=str).encode())
+    for path in _demonstration_sources():
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _read_demonstrations(folder, key):
+    """The cache entry `key` of `folder` (a dict), or None (no folder, no entry)."""
+    path = None if folder is None else Path(folder) / f"{key}.pt"
+    if path is None or not path.is_file():
+        return None
+    return torch.load(path, weights_only=False)
+
+
+def _write_demonstrations(folder, key, data, demo, calibration, generator_state):
+    """Store a warm start's demonstrations as `folder`/`key`.pt (atomically; nothing without a
+    folder)."""
+    if folder is None:
+        return
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = folder / f".{key}.pt.tmp"
+    entry = {"data": data, "demo": demo, "calibration": calibration, "generator_state": generator_state}
+    torch.save(entry, tmp)
+    tmp.replace(folder / f"{key}.pt")
 
 
 def _expert_demonstrations(config, teacher, generator):
