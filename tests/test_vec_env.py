@@ -2,6 +2,7 @@
 workers, the reward hook, auto-reset."""
 
 import numpy as np
+import pytest
 import torch
 
 from drake_pns.config import EnvConfig, VecEnvConfig
@@ -36,6 +37,39 @@ def test_shapes_and_determinism_across_worker_counts():
         modules = env.worker_modules()
     torch.testing.assert_close(a, b)  # same seed, 1 in-process batch vs 2 worker processes
     assert not any(m == "torch" or m.startswith("torch.") for m in modules)
+
+
+@pytest.mark.parametrize("copies", [4, 1])
+def test_inactive_environments_are_left_out_and_change_no_active_one(copies):
+    """VecEnv.step(active=...): a plant whose copies are all inactive is not stepped (their
+    observations stay), a plant with one active copy steps all of them, and every active
+    environment's trajectory equals the unmasked one, through automatic resets."""
+    cfg = VecEnvConfig(
+        env=EnvConfig(task="striking", horizon_steps=5),
+        num_envs=8,
+        num_workers=2,
+        seed=3,
+        envs_per_plant=copies,
+    )
+    active = torch.tensor([True, False, False, False, False, False, False, False])
+    with VecEnv(cfg) as env:
+        full = _rollout(env, 12)
+    with VecEnv(cfg) as env:
+        obs, _ = env.reset()
+        masked = [obs.clone()]
+        g = torch.Generator().manual_seed(0)
+        for _ in range(12):
+            a = torch.rand((8, 2), generator=g) * 2 - 1
+            obs, r, d, _ = env.step(a, active=active)
+            masked.append(obs.clone())
+            assert not d[copies:].any() and torch.all(r[copies:] == 0)
+        with pytest.raises(ValueError, match="active must have shape"):
+            env.step(torch.zeros(8, 2), active=torch.ones(7, dtype=torch.bool))
+    masked = torch.stack(masked)
+    left = 8 - copies
+    torch.testing.assert_close(masked[:, :copies], full[:, :copies])  # the active copy's plant, as before
+    torch.testing.assert_close(masked[:, copies:], masked[:1, copies:].expand(13, left, 5))  # the rest: left
+    assert not torch.equal(full[:, copies:], masked[:, copies:])
 
 
 def test_auto_reset_and_reward_hook():

@@ -232,7 +232,7 @@ class VecEnv:
         if cmd == "rollout":
             w.send(cmd, payload)
             return self._expect(w)
-        if cmd != "step":
+        if cmd not in ("step", "step_some"):
             raise WorkerError(f"environment worker {i} died during {cmd!r}")
         n = stop - start
         out = {"reward": np.zeros(n), "episode_length": np.zeros(n, dtype=np.int64)}
@@ -255,11 +255,21 @@ class VecEnv:
             self.reset()
         return self._obs, self.extras
 
-    def step(self, actions):
+    def step(self, actions, active=None):
+        """One control step of all environments. `active` (num_envs,) bool, optional: the
+        environments whose results are still needed (an evaluation whose environments have run
+        their episodes); the others may be left unstepped (EnvBatch.step), which saves their
+        simulation and changes no active environment's result."""
         a = actions.detach().cpu().numpy() if isinstance(actions, torch.Tensor) else np.asarray(actions)
         if a.shape != (self.num_envs, self.num_actions):
             raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {a.shape}")
-        results = self._broadcast("step", [a[s:e] for s, e in self.ranges])
+        if active is None:
+            results = self._broadcast("step", [a[s:e] for s, e in self.ranges])
+        else:
+            m = active.cpu().numpy() if isinstance(active, torch.Tensor) else np.asarray(active)
+            if m.shape != (self.num_envs,):
+                raise ValueError(f"active must have shape ({self.num_envs},), got {m.shape}")
+            results = self._broadcast("step_some", [(a[s:e], m[s:e].astype(bool)) for s, e in self.ranges])
         obs = np.concatenate([r[0] for r in results])
         info = {k: np.concatenate([r[1][k] for r in results]) for k in results[0][1]}
         self._obs = torch.as_tensor(obs, dtype=torch.float32)

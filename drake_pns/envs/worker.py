@@ -82,13 +82,16 @@ class EnvBatch:
         self.episode_steps = np.zeros(len(self.envs), dtype=np.int64)
         self._last_obs = None  # observations after the last reset/step, for rollout()
 
-    def _step_all(self, actions):
+    def _step_all(self, actions, active):
+        """Step results per environment; None where `active` leaves it out (a group of plant
+        copies steps while any of its environments is active)."""
         if self.groups is None:
-            return [env.step(a) for env, a in zip(self.envs, actions)]
+            return [env.step(a) if on else None for env, a, on in zip(self.envs, actions, active)]
         results, i = [], 0
         for g in self.groups:
-            results += g.step(actions[i : i + len(g.envs)])
-            i += len(g.envs)
+            n = len(g.envs)
+            results += g.step(actions[i : i + n]) if active[i : i + n].any() else [None] * n
+            i += n
         return results
 
     def reset(self):
@@ -103,8 +106,14 @@ class EnvBatch:
             "goal": np.stack([getattr(e, "target", NO_GOAL) for e in self.envs]),
         }
 
-    def step(self, actions):
+    def step(self, actions, active=None):
+        """One control step of every environment (automatic reset where an episode ends) ->
+        (obs, info). `active` (n,) bool: the environments whose results the caller still
+        needs; the others may be left where they are (their obs repeated, reward 0, not done)
+        and must not be relied on afterwards. Every active environment's result is what it
+        would be without the mask."""
         n = len(self.envs)
+        active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool).reshape(n)
         obs = np.zeros((n, self.envs[0].obs_dim))
         actions = np.asarray(actions).reshape(n, self.envs[0].action_dim)
         out = {
@@ -120,7 +129,10 @@ class EnvBatch:
             )
         }
         stepped = self.privileged()  # properties/goal of the episodes that take this step
-        for i, (env, rng, r) in enumerate(zip(self.envs, self.rngs, self._step_all(actions))):
+        for i, (env, rng, r) in enumerate(zip(self.envs, self.rngs, self._step_all(actions, active))):
+            if r is None:  # left out: where it was
+                obs[i] = self._last_obs[i]
+                continue
             self.episode_steps[i] += 1
             out["reward"][i] = r.reward
             done = r.terminated or r.truncated
@@ -137,6 +149,10 @@ class EnvBatch:
         out.update(self.privileged())
         self._last_obs = obs
         return obs, out
+
+    def step_some(self, request):
+        """step() with request = (actions, active)."""
+        return self.step(*request)
 
     def rollout(self, request):
         """Run `steps` control steps with a numpy policy inside this process (no message per
@@ -173,6 +189,8 @@ def serve(batch, cmd, payload):
             return "ok", batch.reset()
         if cmd == "step":
             return "ok", batch.step(payload)
+        if cmd == "step_some":
+            return "ok", batch.step_some(payload)
         if cmd == "rollout":
             return "ok", batch.rollout(payload)
         if cmd == "modules":
@@ -187,7 +205,7 @@ def serve(batch, cmd, payload):
 
 
 def worker_main(conn, config, start, stop):
-    """Serve 'reset', 'step', 'rollout', 'modules' and 'close' requests on `conn` for
+    """Serve 'reset', 'step', 'step_some', 'rollout', 'modules' and 'close' requests on `conn` for
     environments [start, stop)."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:

@@ -979,7 +979,8 @@ def evaluate_task_policy(
                 )
             else:
                 action, _ = policy.act(stack, props, goal, deterministic=deterministic)
-            obs, _, dones, extras = env.step(action)
+            # environments that have run their episodes are left out (their results unused)
+            obs, _, dones, extras = env.step(action, active=counted < per_env)
             if policy.recurrent:
                 hidden = policy.reset_hidden(hidden, dones)
             take = dones & (counted < per_env)
