@@ -98,7 +98,8 @@ def collect_sensitivity(
 ):
     """Run len(properties) x len(levels) x episodes_per_level episodes; returns SensitivityData
     per property. Each environment takes the next (property, level) episode from a queue when
-    its previous episode ends. step_counter: a one-element list that receives the env steps;
+    its previous episode ends. step_counter: a one-element list that receives the env steps
+    of the sweep's episodes;
     horizon_steps: episode length (0 = the task's 300)."""
     from drake_pns.envs.vec_env import VecEnv
 
@@ -122,9 +123,11 @@ def collect_sensitivity(
         while sweep.done < sweep.total:
             inputs = torch.as_tensor(sweep.inputs, dtype=torch.float32)
             action, _ = policy.act(stack, inputs, extras["goal"].float(), deterministic=True)
-            obs, _, dones, extras = env.step(action)
+            # once the queue is empty, environments without an episode of the sweep are left out
+            active = np.array([a is not None for a in sweep.assigned])
+            obs, _, dones, extras = env.step(action, active=active)
             if step_counter is not None:
-                step_counter[0] += num_envs
+                step_counter[0] += int(active.sum())
             props = extras["properties"].numpy().astype(float)
             for i in torch.nonzero(dones).flatten().tolist():
                 sweep.count(i, extras["success"][i])
