@@ -61,7 +61,8 @@ def test_preset_resolves_to_the_replace_chain_it_replaced(task):
     # (4 then, 0 = by the scene now) and, for Striking since its free-puck run, the PPO budget
     # (1.5 M then) and the switch floor (1.0 s then; the paper's rule now), and since session 6
     # the task episodes started from probed scenes (none then), and since session 12 (2026-12-21)
-    # its anchored PPO with an evaluation every 10 updates (the area feet are physics); Edge
+    # its anchored PPO with an evaluation every 10 updates (the area feet are physics), and since
+    # session 11 its Transformer estimator (LSTM then); Edge
     # Pushing's since its free-box run (2026-12-21), its thresholds' percentile (q 70) and, since
     # session 13, its anchored PPO, below.
     old = load_config(PipelineConfig, DATA / f"for_task_{task}.yaml")
@@ -75,6 +76,7 @@ def test_preset_resolves_to_the_replace_chain_it_replaced(task):
             eval_every=50,
             ppo=replace(tp.ppo, anchor_kl_coef=0.0),
         )
+        ex = replace(ex, estimator_kind="lstm")
         preset = replace(preset, thresholds=replace(preset.thresholds, min_exploration_time_s=1.0))
     if task == "edge_pushing":  # the free-box run of 2026-12-21: fine-tuned, Striking's exploration
         tp = replace(

@@ -81,15 +81,15 @@ def test_tutorial_04_quick_trains_two_ppo_updates_and_evaluates(tmp_path):
 def test_tutorial_05_quick_deployed_episode_on_seed_0():
     result = tutorial("05_deployed_poke_and_strike.py").main(quick=True)  # the shipped checkpoints
     dt = 1.0 / 24.0
-    # measured (area-feet checkpoints of 2026-12-21, session 12, no floor): every gated
-    # uncertainty is under its threshold at step 11 (0.46 s), the uncertainty rule switches; the
-    # strike through the deployed arm stops the puck at (0.448, -0.079) m, in the 20 cm target
+    # measured (area-feet checkpoints with the Transformer estimator, 2026-12-21, session 11, no
+    # floor): every gated uncertainty is under its threshold at step 11 (0.46 s), the uncertainty
+    # rule switches; the strike through the deployed arm stops the puck at (0.436, -0.085) m, in the 20 cm target
     # square around (0.35, 0), which ends the episode at step 37 (1.54 s): a success
     assert result["switched"] and result["switch_reason"] == "uncertainty"
     assert result["switch_time_s"] == pytest.approx(11 * dt, abs=dt + 1e-9)
     assert result["terminated_by"] == "outcome" and result["success"] and not result["failure"]
     assert result["sim_time_s"] == pytest.approx(37 * dt, abs=dt + 1e-9)
-    assert result["final_object_xy"] == pytest.approx([0.448, -0.079], abs=0.01)
+    assert result["final_object_xy"] == pytest.approx([0.436, -0.085], abs=0.01)
 
 
 def test_restitution_figure(tmp_path):

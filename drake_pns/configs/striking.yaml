@@ -39,6 +39,9 @@ exploration:
     env:
       # Exploration box reaches 0.15 m towards the target [m]: room for the puck's free slide after a poke.
       exploration_max_forward: 0.15
+  # The ensemble of causal Transformers (the paper's alternative to its LSTMs): on the same task policy it read
+  # friction to 0.029 RMSE at the switch against 0.040, exploration success 0.760 against 0.602 (RESULTS, session 11).
+  estimator_kind: transformer
   # Probe warm start [episodes]: scripted probes train the estimator, the actor imitates one (else: kept still).
   warm_start_episodes: 1024
   # Action std PPO starts from (normalised units, 0.06 m/s): it samples close to the imitated probe.

@@ -145,7 +145,7 @@ exploration:
   r_slide: 0.5
   r_motion: 0.0
   r_partial: 0.5
-  estimator_kind: lstm
+  estimator_kind: transformer
   ensemble_size: 5
   estimator_learning_rate: 0.001
   estimator_epochs: 3
