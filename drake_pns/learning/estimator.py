@@ -135,10 +135,11 @@ class _Block(nn.Module):
 class TransformerState(NamedTuple):
     """Online cache of a TransformerEstimator for N envs and a window of W steps.
 
-    layers: one (N, W, d) tensor per block, that block's inputs at the last W steps (oldest
-    first), so a step costs O(W) and sees exactly what forward_sequence sees; valid (N, W) bool
-    (False for empty slots and steps of a previous episode); pos (N,) long, the episode step
-    index of the next observation."""
+    layers: one (N, L, d) tensor per block, that block's inputs at the last L steps (oldest
+    first), so a step costs O(L) and sees exactly what forward_sequence sees; valid (N, L) bool
+    (False for steps of a previous episode); pos (N,) long, the episode step index of the next
+    observation. L <= W grows from 0 with the steps and keeps only the slots some environment
+    may still attend to (a short episode never pays for a long window)."""
 
     layers: tuple
     valid: torch.Tensor
@@ -187,11 +188,11 @@ class TransformerEstimator(nn.Module):
 
     def initial_state(self, num_envs):
         dev = self.embed.weight.device
-        w, d = self.hparams["window"], self.hparams["d_model"]
-        layers = tuple(torch.zeros(num_envs, w, d, device=dev) for _ in self.blocks)
+        d = self.hparams["d_model"]
+        layers = tuple(torch.zeros(num_envs, 0, d, device=dev) for _ in self.blocks)
         return TransformerState(
             layers,
-            torch.zeros(num_envs, w, dtype=torch.bool, device=dev),
+            torch.zeros(num_envs, 0, dtype=torch.bool, device=dev),
             torch.zeros(num_envs, dtype=torch.long, device=dev),
         )
 
@@ -201,11 +202,15 @@ class TransformerEstimator(nn.Module):
 
     def step(self, obs, state):
         x = self._embed(obs, state.pos).unsqueeze(1)  # (N, 1, d)
-        valid = torch.cat([state.valid[:, 1:], torch.ones_like(state.valid[:, :1])], dim=1)
-        blocked = ~valid.unsqueeze(1)  # (N, 1, W)
+        valid = torch.cat([state.valid, torch.ones_like(state.pos, dtype=torch.bool)[:, None]], dim=1)
+        # drop the slots beyond the window and the oldest ones that no environment may attend to
+        first_seen = int(valid.any(0).float().argmax())  # the new step's column is always valid
+        start = max(first_seen, valid.shape[1] - self.hparams["window"])
+        valid = valid[:, start:]
+        blocked = ~valid.unsqueeze(1)  # (N, 1, L)
         layers = []
         for block, cache in zip(self.blocks, state.layers):
-            kv = torch.cat([cache[:, 1:], x], dim=1)
+            kv = torch.cat([cache, x], dim=1)[:, start:]
             layers.append(kv)
             x = block(x, kv, blocked)
         mean, log_var = self.head(self.ln_out(x.squeeze(1)))
@@ -235,7 +240,7 @@ class TransformerEstimator(nn.Module):
                 torch.ones(n, t_len, dtype=torch.bool, device=dev),
             )
         else:
-            w_pre = self.hparams["window"]
+            w_pre = state.valid.shape[1]  # the cached steps, the newest last
             time_k = torch.cat([torch.arange(-w_pre, 0, device=dev), time_q])
             seg_k = torch.cat([torch.zeros(n, w_pre, dtype=torch.long, device=dev), seg.T], 1)
             valid_k = torch.cat([state.valid, torch.ones(n, t_len, dtype=torch.bool, device=dev)], 1)
