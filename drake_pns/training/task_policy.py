@@ -873,23 +873,21 @@ def demonstration_key(config, teacher):
 
 def _read_demonstrations(folder, key):
     """The cache entry `key` of `folder` (a dict), or None (no folder, no entry)."""
-    path = None if folder is None else Path(folder) / f"{key}.pt"
-    if path is None or not path.is_file():
+    if folder is None or not (Path(folder) / f"{key}.pt").is_file():
         return None
-    return torch.load(path, weights_only=False)
+    return torch.load(Path(folder) / f"{key}.pt", weights_only=False)
 
 
 def _write_demonstrations(folder, key, data, demo, calibration, generator_state):
     """Store a warm start's demonstrations as `folder`/`key`.pt (atomically; nothing without a
     folder)."""
+    from drake_pns.io import atomic_open
+
     if folder is None:
         return
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    tmp = folder / f".{key}.pt.tmp"
     entry = {"data": data, "demo": demo, "calibration": calibration, "generator_state": generator_state}
-    torch.save(entry, tmp)
-    tmp.replace(folder / f"{key}.pt")
+    with atomic_open(Path(folder) / f"{key}.pt", "wb") as f:
+        torch.save(entry, f)
 
 
 def _expert_demonstrations(config, teacher, generator):
