@@ -396,8 +396,12 @@ def test_threshold_percentile_sweep_on_the_shipped_bundle(script):
         seed=5,
         workers=1,
         forced_episodes=12,
+        min_switch_steps=(0, 30),
         log=lambda m: None,
     )
+    assert set(out["by_q"]) == {"90.0", "40.0", "90.0@30", "40.0@30"}
+    late = out["by_q"]["90.0@30"]["successful_forced_switches"]
+    assert late <= out["by_q"]["90.0"]["successful_forced_switches"]
     high, low = out["by_q"]["90.0"], out["by_q"]["40.0"]
     assert set(high["thresholds"]) == set(out["shipped_thresholds"]) == {"dynamic_friction", "com_y"}
     assert all(low["thresholds"][n] <= high["thresholds"][n] for n in high["thresholds"])
@@ -408,6 +412,26 @@ def test_threshold_percentile_sweep_on_the_shipped_bundle(script):
         mod.main(["--q", "90,abc"])
     with pytest.raises(SystemExit):
         mod.main(["--q", "0"])
+    with pytest.raises(SystemExit):
+        mod.main(["--min-switch-step", "8,x"])
+
+
+def test_threshold_percentile_reads_a_runs_forced_switch_file(script, tmp_path):
+    """The stage-4 file gives the uncertainties, outcomes and forced steps back in order; a file
+    of another property set is refused, naming it."""
+    mod = script("threshold_percentile")
+    names = ["dynamic_friction", "com_y"]
+    records = [
+        {"uncertainty_normalised": [0.5, 0.2], "success": True},
+        {"uncertainty_normalised": [0.3, 0.1], "success": False},
+    ]
+    path = tmp_path / "uncertainty_data.json"
+    path.write_text(json.dumps({"property_names": names, "switch_steps": [3, 41], "records": records}))
+    unc, ok, steps = mod.read_forced_switch_data(path, names)
+    np.testing.assert_allclose(unc, [[0.5, 0.2], [0.3, 0.1]])
+    assert ok.tolist() == [True, False] and steps.tolist() == [3, 41]
+    with pytest.raises(ValueError, match="uncertainty_data.json"):
+        mod.read_forced_switch_data(path, ["mass", "com_y"])
 
 
 def test_poke_contact_speed_ratio(script):
