@@ -12,8 +12,9 @@ decided the switch. Nothing is written into the bundle.
 switch was forced at control step K or later (the forced draws are kept, the earlier ones left
 out): a switch forced before the poke has read nothing, yet some such pucks land on the prior
 and their prior-sized uncertainty then sits in the successful set (docs/EXPERIMENTS.md, session
-15). K = 0 is the pipeline's stage 4. `--data FILE` reads the forced-switch episodes from a
-run's `uncertainty_thresholds/uncertainty_data.json` instead of simulating them again.
+15). K = 0 is the pipeline's stage 4. `--data FILE` reads the forced-switch episodes from the
+bundle's own run (`RUN/uncertainty_thresholds/uncertainty_data.json`, made with the same
+estimator; the file does not record which) instead of simulating them again.
 
     python analysis/threshold_percentile.py --task striking --q 90,85,80,75,70 --episodes 300 --seed 31337
     python analysis/threshold_percentile.py --task striking --q 90 --min-switch-step 0,8,16,40 \
@@ -94,10 +95,10 @@ def sweep(
     relevant = np.array([not ps.saturated for ps in sens.properties])
     horizon = cfg.task_policy.vec.env.horizon_steps
     out = {}
-    for k, q in ((k, q) for k in min_switch_steps for q in qs):
-        late = steps >= k
+    for first, q in ((first, q) for first in min_switch_steps for q in qs):
+        late = steps >= first
         if not (ok & late).any():
-            raise ValueError(f"no successful forced switch at step {k} or later")
+            raise ValueError(f"no successful forced switch at step {first} or later")
         th = np.asarray(
             compute_thresholds(names, unc[late], ok[late], bundle.estimator_id, q=q, relevant=relevant).thresholds
         )
@@ -111,9 +112,9 @@ def sweep(
         row = {k: summary[k] for k in KEYS}
         row["thresholds"] = {n: float(v) for n, v in zip(names, th) if np.isfinite(v)}
         row["successful_forced_switches"] = int((ok & late).sum())
-        key = str(q) if k == 0 else f"{q}@{k}"
+        key = str(q) if first == 0 else f"{q}@{first}"
         out[key] = row
-        log(f"q = {q:g}, switches from step {k}: {json.dumps(row)}")
+        log(f"q = {q:g}, switches from step {first}: {json.dumps(row)}")
     return {
         "task": task,
         "bundle": str(folder),
