@@ -1,15 +1,11 @@
 """How well can a scripted pusher that knows the properties do Edge Pushing, and what does it need
 to know?
 
-A closed-loop privileged expert (not used by training yet): it lines the pusher up behind the
-box on the line from the box's centre of mass (world, from the true com_x / com_y and the
-observed yaw) to where the CoM must end for the box's centre to rest on the target, pushes
-along that line at most V_MAX, keeps the pusher on it (lateral P term), and slows so that the
-box decelerates at DECEL_FRACTION x mu_d g, less than the table alone would brake it, so the
-box stays on the pusher and stops where the pusher stops. A push along a line through the CoM
-does not turn the box (an off-centre box pushed at its centre turns 86-120 deg over 30 cm, in
-the training and the hydroelastic scene alike: docs/EXPERIMENTS.md, session 16). When the box
-turns away or the pusher slips off, it steps back and lines up again. It reads what the
+The closed-loop privileged expert is `drake_pns.envs.expert.EdgePushExpert` (its docstring says
+what it does): it pushes the box along the line through its centre of mass and slows so that
+the box stays on the pusher. A push along a line through the CoM does not turn the box (an
+off-centre box pushed at its centre turns 86-120 deg over 30 cm, in the training and the
+hydroelastic scene alike: `--line-probe`, docs/EXPERIMENTS.md, session 16). It reads what the
 privileged task policy reads: the noisy observation, the true properties and the goal.
 
 `--blind NAME,...` tells the expert the mid-range value of those properties instead of the
@@ -29,104 +25,18 @@ object and drift apart afterwards (the noise draws follow the episode lengths).
 
 import argparse
 import json
-import math
 import sys
 import time
 from dataclasses import replace
 
 import numpy as np
 
-V_MAX = 0.3
-"""Largest push speed [m/s]."""
-DECEL_FRACTION = 0.5
-"""The push slows at this fraction of mu_d g: the box, braked harder by the table, stays on it."""
-LATERAL_GAIN = 6.0
-"""[1/s] on the pusher's distance from the line through the CoM."""
-LINE_UP_GAP = 0.02
-"""[m] between the pusher and the box at the line-up point."""
-HOLD_DISTANCE = 0.1
-"""[m] the push direction is held over the last this far: observation noise turns it near the goal."""
-LOST_LATERAL = 0.03
-"""[m] off the line: the box has turned away, line up again."""
-APPROACH, PUSH, STOP = 0, 1, 2
-
-
-def _rot(yaw):
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s], [s, c]])
-
-
-class EdgePushExpert:
-    """One environment's expert: `reset()` at each episode, then `__call__(obs, props, goal)` ->
-    pusher velocity [m/s] (2,); obs (5,) [box x, y, yaw, pusher x, y], props (P,) physical."""
-
-    def __init__(self, task="edge_pushing"):
-        from drake_pns import layout
-        from drake_pns.tasks import get_task
-
-        self.task = get_task(task)
-        if not self.task.object_can_fall or self.task.object.kind != "box":
-            raise ValueError(f"the push expert is for edge_pushing, not {task!r}")
-        self.half = np.array(self.task.object.size[:2]) / 2.0
-        self.pusher_radius = layout.PUSHER_RADIUS
-        self.gravity = layout.GRAVITY
-        pset = self.task.property_set
-        self._idx = {n: pset.index(n) for n in ("com_x", "com_y", "dynamic_friction")}
-        self.reset()
-
-    def reset(self):
-        self.phase, self.direction, self.lost = APPROACH, None, False
-
-    def __call__(self, obs, props, goal):
-        box, yaw, pusher = obs[0:2], obs[2], obs[3:5]
-        R = _rot(yaw)
-        com = np.array([props[self._idx["com_x"]], props[self._idx["com_y"]]])
-        mu = props[self._idx["dynamic_friction"]]
-        c = box + R @ com  # the CoM now (world)
-        end = goal + R @ com  # where the CoM rests when the centre is on the goal
-        dist = float(np.linalg.norm(end - c))
-        a = (end - c) / max(dist, 1e-6)
-        n = np.array([-a[1], a[0]])
-        # from the CoM along -a to the box's boundary (box frame), then the pusher's centre
-        back = R.T @ (-a)
-        reach = min(
-            (math.copysign(self.half[k], back[k]) - com[k]) / back[k] for k in range(2) if abs(back[k]) > 1e-9
-        )
-        contact = c - a * (reach + self.pusher_radius)
-        if self.phase == APPROACH:
-            to_lineup = contact - a * LINE_UP_GAP - pusher
-            if np.linalg.norm(to_lineup) < 0.006:
-                self.phase = PUSH
-            elif self.lost and float((pusher - c) @ a) > -(reach + self.pusher_radius + 0.005):
-                # beside or ahead of the box: step back and sideways first, not through it
-                side = np.sign(float((pusher - c) @ n)) or 1.0
-                return 0.25 * (-a + side * n) / math.sqrt(2.0)
-            else:
-                self.lost = False
-                v = 8.0 * to_lineup
-                return v * min(1.0, 0.3 / max(float(np.linalg.norm(v)), 1e-9))
-        if self.phase == PUSH:
-            if dist > HOLD_DISTANCE or self.direction is None:
-                self.direction = a
-            a = self.direction
-            n = np.array([-a[1], a[0]])
-            along = float((end - c) @ a)
-            speed = min(V_MAX, math.sqrt(2.0 * DECEL_FRACTION * mu * self.gravity * max(along - 0.005, 0.0)))
-            if speed < 0.02:
-                self.phase = STOP
-                return np.zeros(2)
-            lateral = float((pusher - c) @ n)
-            if abs(lateral) > LOST_LATERAL or float((c - pusher) @ a) < 0.0:
-                self.phase, self.direction, self.lost = APPROACH, None, True
-                return np.zeros(2)
-            return speed * a - LATERAL_GAIN * lateral * n
-        return np.zeros(2)
-
 
 def run(episodes, seed, *, start_probability=0.0, blind=(), progress=None):
     """Episodes of the expert in the preset's training environment -> summary dict (success,
     failures, by CoM offset and friction) and per-episode arrays."""
     from drake_pns.envs.drake_env import ManipulationEnv
+    from drake_pns.envs.expert import EdgePushExpert
     from drake_pns.training.pipeline import PipelineConfig
 
     cfg = PipelineConfig.for_task("edge_pushing").resolved()
@@ -140,7 +50,7 @@ def run(episodes, seed, *, start_probability=0.0, blind=(), progress=None):
     pset = env.property_set
     for name in blind:
         pset.index(name)  # an unknown name raises here, naming it
-    expert = EdgePushExpert()
+    expert = EdgePushExpert(1)
     rng = np.random.default_rng(seed)
     success, failure, props = np.zeros(episodes, bool), np.zeros(episodes, bool), []
     start = time.perf_counter()
@@ -153,7 +63,7 @@ def run(episodes, seed, *, start_probability=0.0, blind=(), progress=None):
             k = pset.index(name)
             told[k] = 0.5 * (pset.low[k] + pset.high[k])
         for _ in range(env.horizon_steps):
-            result = env.step(expert(obs, told, env.target) / env.layout.max_pusher_speed)
+            result = env.step(expert(obs[None], told[None], env.target[None])[0])
             obs = result.obs
             if result.terminated or result.truncated:
                 break
@@ -192,7 +102,9 @@ def line_probe(com_ys=(0.0, 0.02, 0.035), speed=0.3, duration=1.0, fidelities=("
     task = get_task("edge_pushing")
     physics = PipelineConfig.for_task("edge_pushing").physics
     scenes = {
-        "training": dict(object_joint=physics.object_joint, object_feet=physics.object_feet, time_step=physics.time_step),
+        "training": dict(
+            object_joint=physics.object_joint, object_feet=physics.object_feet, time_step=physics.time_step
+        ),
         "hifi": {},
     }
     out = {}
@@ -201,7 +113,9 @@ def line_probe(com_ys=(0.0, 0.02, 0.035), speed=0.3, duration=1.0, fidelities=("
         sim = SceneSim(task.name, fidelity, **kwargs)
         for com_y in com_ys:
             for where, pusher_y in (("centre", 0.0), ("com", com_y)):
-                props = _props(task.property_set, com_y=com_y, mass=0.3, dynamic_friction=0.2, static_friction=0.2)
+                props = _props(
+                    task.property_set, com_y=com_y, mass=0.3, dynamic_friction=0.2, static_friction=0.2
+                )
                 behind = COM_START[0] - (task.object.half_extent + layout.PUSHER_RADIUS + 0.01)
                 sim.reset(props, (*COM_START, 0.0), (behind, pusher_y))
                 sim.command((speed, 0.0))

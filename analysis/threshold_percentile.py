@@ -70,7 +70,17 @@ def read_forced_switch_data(path, names):
 
 
 def sweep(
-    folder, task, qs, *, episodes, seed, workers=0, forced_episodes=None, min_switch_steps=(0,), data=None, log=print
+    folder,
+    task,
+    qs,
+    *,
+    episodes,
+    seed,
+    workers=0,
+    forced_episodes=None,
+    min_switch_steps=(0,),
+    data=None,
+    log=print,
 ):
     """{q: summary} for each percentile q [%] in qs (keyed "q" for min switch step 0, "q@K" for
     the thresholds over switches forced at step K or later), plus the bundle's shipped
@@ -100,7 +110,9 @@ def sweep(
         if not (ok & late).any():
             raise ValueError(f"no successful forced switch at step {first} or later")
         th = np.asarray(
-            compute_thresholds(names, unc[late], ok[late], bundle.estimator_id, q=q, relevant=relevant).thresholds
+            compute_thresholds(
+                names, unc[late], ok[late], bundle.estimator_id, q=q, relevant=relevant
+            ).thresholds
         )
         summary, _ = evaluate_one_shot(
             replace(bundle, uncertainty_thresholds=th),
@@ -144,7 +156,9 @@ def main(argv=None):
         default="0",
         help="comma-separated control steps K: thresholds over switches forced at step K or later",
     )
-    ap.add_argument("--data", help="a run's uncertainty_thresholds/uncertainty_data.json (skips simulating it)")
+    ap.add_argument(
+        "--data", help="a run's uncertainty_thresholds/uncertainty_data.json (skips simulating it)"
+    )
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--json", action="store_true", help="print the result as one JSON line at the end")
     args = ap.parse_args(argv)

@@ -561,8 +561,6 @@ def test_edge_push_expert_lands_boxes_and_refuses_bad_input(script):
     for argv in (["--blind", "colour"], ["--episodes", "0"], ["--start-probability", "2"]):
         with pytest.raises(SystemExit):
             mod.main(argv)
-    with pytest.raises(ValueError, match="edge_pushing"):
-        mod.EdgePushExpert("striking")
 
 
 def test_a_push_through_the_com_keeps_an_off_centre_box_straight(script):

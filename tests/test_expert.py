@@ -20,6 +20,7 @@ from drake_pns.envs.expert import (
     STRIKE,
     STRIKE_GAP,
     STRIKE_STOP_X,
+    EdgePushExpert,
     SlideModel,
     StrikeExpert,
     calibrate_slide_model,
@@ -256,10 +257,20 @@ def test_a_cached_warm_start_trains_the_same_policy(tmp_path):
     assert demonstration_key(_tiny(128), teacher) == entry.stem  # PPO's budget is not the warm start's
 
 
-def test_warm_start_is_refused_for_other_tasks(tmp_path):
+def test_edge_pushing_warm_start_clones_the_push_expert(tmp_path):
+    """Edge Pushing's expert warm start takes its demonstrations from the CoM-line push expert,
+    with no slide-model calibration, and the clone's actions follow them."""
     cfg = replace(_tiny(64), vec=VecEnvConfig(env=EnvConfig(task="edge_pushing"), num_envs=8, num_workers=1))
-    with pytest.raises(ValueError, match="striking only"):
-        train_task_policy(cfg, tmp_path)
+    out = train_task_policy(cfg, tmp_path)
+    ws = out["warm_start"]
+    assert ws["teacher"] == "drake_pns.envs.expert.EdgePushExpert" and ws["calibration"] == []
+    assert ws["demonstration_env_steps"] == 160 and ws["bc_train_mse"] < 1.0
+    assert not (tmp_path / "warm_start" / "slide_model.json").exists()
+
+
+def test_the_push_expert_is_refused_for_striking():
+    with pytest.raises(ValueError, match="edge_pushing"):
+        EdgePushExpert(2, "striking")
 
 
 def test_estimated_policy_warm_start_clones_the_actor_on_the_fitted_estimate(tmp_path, monkeypatch):

@@ -1,4 +1,5 @@
-"""A privileged strike expert for Striking: the task policy's warm start (ours; docs/DESIGN.md).
+"""Privileged experts: the strike expert of Striking (the task policy's warm start, ours;
+docs/DESIGN.md) and the CoM-line push expert of Edge Pushing (`EdgePushExpert`, below).
 
 numpy only at import (the calibration imports the Drake environment when it runs). The expert
 reads what the privileged task policy reads, the noisy observation [puck x, y, yaw, pusher x, y],
@@ -324,3 +325,117 @@ def calibrate_slide_model(
             progress(report["rounds"][-1])
     report["model"] = model.to_dict()
     return model, report
+
+
+PUSH_MAX_SPEED = 0.3
+"""The push expert's largest push speed [m/s]."""
+PUSH_DECEL_FRACTION = 0.5
+"""The push slows at this fraction of mu_d g: the table alone would brake the box harder, so it
+stays on the pusher and rests where the pusher stops."""
+PUSH_LATERAL_GAIN = 6.0
+"""[1/s] on the pusher's distance from the line through the CoM."""
+PUSH_LINE_UP_GAP = 0.02
+"""[m] between the pusher and the box at the line-up point."""
+PUSH_HOLD_DISTANCE = 0.1
+"""[m] the push direction is held over the last this far: observation noise turns it near the goal."""
+PUSH_LOST_LATERAL = 0.03
+"""[m] off the line through the CoM: the box has turned away, line up again."""
+PUSH_APPROACH_SPEED = 0.3
+"""Largest line-up speed [m/s]."""
+PUSH_APPROACH_GAIN = 8.0
+"""Line-up P gain [1/s]."""
+LINE_UP, PUSH, PUSHED = 0, 1, 2
+
+
+def _rot(yaw):
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+class EdgePushExpert:
+    """The batched Edge Pushing expert: `reset(mask)` where episodes start, then
+    `__call__(obs, props, goal)` -> normalised actions (n, 2); obs (n, 5) [box x, y, yaw, pusher
+    x, y] (noisy, as the policy reads it), props (n, P) physical, goal (n, 2).
+
+    It lines the pusher up behind the box on the line from the box's CoM (world, from the true
+    com_x / com_y and the observed yaw) to where the CoM must rest for the box's centre to be on
+    the goal, pushes along it at most PUSH_MAX_SPEED with a lateral P term that keeps the pusher
+    on the line, and slows at PUSH_DECEL_FRACTION x mu_d g. A push through the CoM does not turn
+    the box, where a push at its centre turns an off-centre box 86-120 deg over 30 cm (training
+    and hydroelastic scene alike). When the box turns away or the pusher slips off, it steps back
+    and lines up again. Measured (`analysis/edge_push_expert.py`, docs/EXPERIMENTS.md session 16):
+    0.997 of 300 boxes, and 0.993 when told none of friction and CoM."""
+
+    def __init__(self, num_envs, task="edge_pushing"):
+        from drake_pns.tasks import get_task
+
+        self.task = get_task(task)
+        if not self.task.object_can_fall or self.task.object.kind != "box":
+            raise ValueError(f"the push expert is for edge_pushing, not {task!r}")
+        self.half = np.array(self.task.object.size[:2], dtype=float) / 2.0
+        self.max_speed = self.task.layout.max_pusher_speed
+        pset = self.task.property_set
+        self._idx = {n: pset.index(n) for n in ("com_x", "com_y", "dynamic_friction")}
+        self.phase = np.zeros(num_envs, dtype=int)
+        self.direction = np.zeros((num_envs, 2))
+        self.held = np.zeros(num_envs, dtype=bool)
+        self.lost = np.zeros(num_envs, dtype=bool)
+
+    def reset(self, mask=None):
+        mask = np.ones(self.phase.shape, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        self.phase[mask] = LINE_UP
+        self.held[mask] = False
+        self.lost[mask] = False
+
+    def __call__(self, obs, props, goal):
+        obs, props, goal = (np.asarray(x, dtype=float) for x in (obs, props, goal))
+        return (
+            np.stack([self._one(i, obs[i], props[i], goal[i]) for i in range(obs.shape[0])]) / self.max_speed
+        )
+
+    def _one(self, i, obs, props, goal):
+        box, yaw, pusher = obs[0:2], obs[2], obs[3:5]
+        R = _rot(yaw)
+        com = np.array([props[self._idx["com_x"]], props[self._idx["com_y"]]])
+        mu = props[self._idx["dynamic_friction"]]
+        c = box + R @ com  # the CoM now (world)
+        end = goal + R @ com  # where the CoM rests when the centre is on the goal
+        dist = float(np.linalg.norm(end - c))
+        a = (end - c) / max(dist, 1e-6)
+        n = np.array([-a[1], a[0]])
+        back = R.T @ (-a)  # from the CoM along -a to the box's boundary, in the box frame
+        reach = min(
+            (math.copysign(self.half[k], back[k]) - com[k]) / back[k] for k in range(2) if abs(back[k]) > 1e-9
+        )
+        contact = c - a * (reach + layout.PUSHER_RADIUS)
+        if self.phase[i] == LINE_UP:
+            to_lineup = contact - a * PUSH_LINE_UP_GAP - pusher
+            if np.linalg.norm(to_lineup) < ALIGN_TOLERANCE:
+                self.phase[i] = PUSH
+            elif self.lost[i] and float((pusher - c) @ a) > -(reach + layout.PUSHER_RADIUS + 0.005):
+                # beside or ahead of the box: step back and sideways first, not through it
+                side = np.sign(float((pusher - c) @ n)) or 1.0
+                return PUSH_APPROACH_SPEED * (-a + side * n) / math.sqrt(2.0)
+            else:
+                self.lost[i] = False
+                v = PUSH_APPROACH_GAIN * to_lineup
+                return v * min(1.0, PUSH_APPROACH_SPEED / max(float(np.linalg.norm(v)), 1e-9))
+        if self.phase[i] == PUSH:
+            if dist > PUSH_HOLD_DISTANCE or not self.held[i]:
+                self.direction[i], self.held[i] = a, True
+            a = self.direction[i]
+            n = np.array([-a[1], a[0]])
+            along = float((end - c) @ a)
+            speed = min(
+                PUSH_MAX_SPEED,
+                math.sqrt(2.0 * PUSH_DECEL_FRACTION * mu * layout.GRAVITY * max(along - 0.005, 0.0)),
+            )
+            if speed < 0.02:
+                self.phase[i] = PUSHED
+                return np.zeros(2)
+            lateral = float((pusher - c) @ n)
+            if abs(lateral) > PUSH_LOST_LATERAL or float((c - pusher) @ a) < 0.0:
+                self.phase[i], self.held[i], self.lost[i] = LINE_UP, False, True
+                return np.zeros(2)
+            return speed * a - PUSH_LATERAL_GAIN * lateral * n
+        return np.zeros(2)

@@ -117,11 +117,12 @@ class TaskPolicyConfig:
     then sit near unit scale, so its loss no longer dominates the shared gradient-norm clip.
     Success is still counted by the paper's criterion."""
     warm_start_steps: int = 0
-    """Expert warm start (ours, Striking, or any task with warm_start_teacher; 0 = off, the
-    paper's cold start): before PPO, the privileged strike expert (drake_pns.envs.expert) is
-    calibrated on Drake rollouts, then runs this many env steps in the training environments,
-    and the actor's mean is fitted to its actions by behaviour cloning. PPO then fine-tunes from
-    there (why: docs/DESIGN.md)."""
+    """Expert warm start (ours; 0 = off, the paper's cold start): before PPO, a privileged expert
+    (drake_pns.envs.expert) runs this many env steps in the training environments and the
+    actor's mean is fitted to its actions by behaviour cloning; PPO then fine-tunes from there
+    (why: docs/DESIGN.md). Striking's strike expert is first calibrated on Drake rollouts; Edge
+    Pushing's CoM-line push expert needs no calibration (not in its preset yet:
+    docs/EXPERIMENTS.md, session 16); warm_start_teacher replaces either by a checkpoint."""
     warm_start_calibration_episodes: int = 600
     """Strikes per calibration round of the expert's slide model (two rounds: speeds scaled
     over a wide, then a narrow bracket around the model's)."""
@@ -670,13 +671,13 @@ def warm_start_from_expert(
     gen = torch.Generator().manual_seed(config.vec.seed + 31)
     if config.warm_start_teacher:
         teacher, source = _teacher(config)
-    else:
-        if get_task(task) is not STRIKING:
-            raise ConfigError(
-                "TaskPolicyConfig.warm_start_steps: the expert warm start exists for striking only, "
-                f"not {task!r} (or name a warm_start_teacher)"
-            )
+    elif get_task(task) is STRIKING:
         teacher, source = None, {"teacher": "drake_pns.envs.expert.StrikeExpert"}
+    else:  # Edge Pushing: the CoM-line push expert, which needs no calibration
+        from drake_pns.envs.expert import EdgePushExpert
+
+        teacher = _ExpertLabels(EdgePushExpert(config.vec.num_envs, task))
+        source = {"teacher": "drake_pns.envs.expert.EdgePushExpert"}
     key = demonstration_key(config, source)
     cached = _read_demonstrations(demonstration_cache, key)
     if cached is not None:
@@ -778,8 +779,9 @@ def calibrate_expert(config, log=print):
 
 
 class _ExpertLabels:
-    """The Striking expert as the demonstrations' teacher: labels from the newest observation,
-    the true properties and the goal; its per-environment phase resets where episodes end."""
+    """A scripted expert (envs.expert: StrikeExpert, EdgePushExpert) as the demonstrations'
+    teacher: labels from the newest observation, the true properties and the goal; its
+    per-environment phase resets where episodes end."""
 
     def __init__(self, expert):
         self.expert = expert
