@@ -364,7 +364,7 @@ class EdgePushExpert:
     the box, where a push at its centre turns an off-centre box 86-120 deg over 30 cm (training
     and hydroelastic scene alike). When the box turns away or the pusher slips off, it steps back
     and lines up again. Measured (`analysis/edge_push_expert.py`, docs/EXPERIMENTS.md session 16):
-    0.997 of 300 boxes, and 0.993 when told none of friction and CoM."""
+    0.997 of 300 boxes, and 0.973 when told none of friction and CoM."""
 
     def __init__(self, num_envs, task="edge_pushing"):
         from drake_pns.tasks import get_task
