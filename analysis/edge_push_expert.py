@@ -91,15 +91,13 @@ def run(episodes, seed, *, start_probability=0.0, blind=(), progress=None):
 def line_probe(com_ys=(0.0, 0.02, 0.035), speed=0.3, duration=1.0, fidelities=("training", "hifi")):
     """A 30 cm push along +x at `speed` [m/s] for `duration` [s] with the pusher at the box's
     centre line and on the line through its CoM, in the training scene (the preset's physics)
-    and the hydroelastic one: {"<scene>/<com_y mm>/<centre|com>": (yaw turned [deg], x
-    travelled [m], y [m])} (mass 0.3 kg, mu 0.2); `fidelities`: which of the two scenes."""
-    from drake_pns import layout
-    from drake_pns.scene.checks import COM_START, _props
+    and the hydroelastic one (`drake_pns.scene.checks.push_to_rest`, mass 0.3 kg, mu 0.2, the
+    pusher 1 cm behind): {"<scene>/<com_y mm>/<centre|com>": (yaw turned [deg], x travelled
+    [m], y [m])}; `fidelities`: which of the two scenes."""
+    from drake_pns.scene.checks import COM_START, push_to_rest
     from drake_pns.scene.sim import SceneSim
-    from drake_pns.tasks import get_task
     from drake_pns.training.pipeline import PipelineConfig
 
-    task = get_task("edge_pushing")
     physics = PipelineConfig.for_task("edge_pushing").physics
     scenes = {
         "training": dict(
@@ -109,28 +107,14 @@ def line_probe(com_ys=(0.0, 0.02, 0.035), speed=0.3, duration=1.0, fidelities=("
     }
     out = {}
     for fidelity in fidelities:
-        kwargs = scenes[fidelity]
-        sim = SceneSim(task.name, fidelity, **kwargs)
+        sim = SceneSim("edge_pushing", fidelity, **scenes[fidelity])
         for com_y in com_ys:
             for where, pusher_y in (("centre", 0.0), ("com", com_y)):
-                props = _props(
-                    task.property_set, com_y=com_y, mass=0.3, dynamic_friction=0.2, static_friction=0.2
+                yaw, (x, y), _ = push_to_rest(
+                    sim, com_y, speed, duration, duration + 1.0, pusher_y=pusher_y, mass=0.3, gap=0.01
                 )
-                behind = COM_START[0] - (task.object.half_extent + layout.PUSHER_RADIUS + 0.01)
-                sim.reset(props, (*COM_START, 0.0), (behind, pusher_y))
-                sim.command((speed, 0.0))
-                t, dt, yaw, prev = 0.0, 1.0 / 24.0, 0.0, sim.object_pose()[2]
-                while t < duration + 1.0:
-                    sim.advance(dt)
-                    t += dt
-                    if t >= duration - 1e-9:
-                        sim.command((0.0, 0.0))
-                    cur = sim.object_pose()[2]
-                    yaw += (cur - prev + np.pi) % (2 * np.pi) - np.pi
-                    prev = cur
-                x, y = sim.object_pose()[:2]
                 out[f"{fidelity}/{1000 * com_y:.0f}mm/{where}"] = (
-                    round(float(np.degrees(yaw)), 1),
+                    round(yaw, 1),
                     round(float(x - COM_START[0]), 3),
                     round(float(y), 4),
                 )

@@ -126,14 +126,15 @@ COM_START = (-0.3, 0.0)  # object start (x, y) [m]: room for the slide on the ta
 COM_REFERENCE_TIME_STEP = 1.0 / 16000.0
 
 
-def push_to_rest(sim, com_y, speed, duration, max_time=3.0):
-    """A centred push along +x at `speed` [m/s] held `duration` [s] (then the pusher stops),
-    the CoM at (0, com_y); returns (yaw turned [deg], final (x, y) [m], max tilt [deg]) once
-    the object rests (or after max_time [s])."""
+def push_to_rest(sim, com_y, speed, duration, max_time=3.0, *, pusher_y=0.0, mass=0.1, gap=0.02):
+    """A push along +x at `speed` [m/s] held `duration` [s] (then the pusher stops), the CoM at
+    (0, com_y), the pusher starting `gap` [m] behind the object at lateral offset `pusher_y` [m]
+    (0: centred), the object `mass` [kg] with mu 0.2; returns (yaw turned [deg], final (x, y)
+    [m], max tilt [deg]) once the object rests (or after max_time [s])."""
     pset = property_set(sim.task)
     half = get_task(sim.task).object.half_extent
-    props = _props(pset, com_y=com_y, mass=0.1, dynamic_friction=0.2, static_friction=0.2)
-    sim.reset(props, (*COM_START, 0.0), (COM_START[0] - (half + layout.PUSHER_RADIUS + 0.02), 0.0))
+    props = _props(pset, com_y=com_y, mass=mass, dynamic_friction=0.2, static_friction=0.2)
+    sim.reset(props, (*COM_START, 0.0), (COM_START[0] - (half + layout.PUSHER_RADIUS + gap), pusher_y))
     sim.command((speed, 0.0))
     dt, t, yaw, tilt = 1.0 / 24.0, 0.0, 0.0, 0.0
     prev = sim.object_pose()[2]
