@@ -572,3 +572,17 @@ def test_a_push_through_the_com_keeps_an_off_centre_box_straight(script):
     centre, com = out["training/35mm/centre"], out["training/35mm/com"]
     assert abs(centre[0]) > 45.0 and centre[1] < 0.2
     assert abs(com[0]) < 5.0 and com[1] > 0.29 and abs(com[2]) < 0.005
+
+
+def test_edge_slide_probe_releases_the_box_short_of_the_target(script):
+    """The "same setup as Striking" reading of Edge Pushing (analysis/edge_slide_feasibility.py):
+    the pusher stops short of the release x and the box slides on by itself, further the faster
+    it was pushed; bad arguments are refused."""
+    mod = script("edge_slide_feasibility")
+    out = mod.feasibility((0.55,), objects=2, seed=9090, speeds=(0.2, 0.6))["0.550"]
+    slow, fast = out["final_x_mean_by_speed_m"]
+    assert 0.55 < slow < fast - 0.03  # the box left the pusher and a faster push slid it further
+    assert out["objects"] == 2 and 0.0 <= out["best_single_speed"] <= out["oracle"] <= 1.0
+    for argv in (["--release-x", "0.9"], ["--speeds", "0.8"], ["--objects", "0"], ["--speeds", "a"]):
+        with pytest.raises(SystemExit):
+            mod.main(argv)

@@ -1,0 +1,174 @@
+"""Edge Pushing read as "the same setup as Striking": can the arm-limited pusher release the box
+short of the target and let it slide to the edge, and does it then need the box's friction?
+
+The paper's Edge Pushing "uses the same setup as Striking, with the puck replaced by a fixed-size
+box", and Striking's workspace ends short of its target. Our `layout.EDGE_PUSHING` lets the pusher
+reach x = 0.75 m, past the target at 0.72 m, so a careful pusher carries the box to rest there
+(`analysis/edge_push_expert.py`: 0.973 told no property). This probe measures the other reading
+without changing the task: a scripted pusher lines up behind the box on the line through its CoM
+(as `drake_pns.envs.expert.EdgePushExpert`), pushes at one constant command speed v (held on
+that line by the expert's lateral term) and stops so
+that it stays short of `--release-x` (its axis; the box slides on alone), in the Edge Pushing
+preset's training scene (free box on area feet, 1/168 s, the deployed arm's response, which
+caps the tip speed: models/calibration/arm_response_edge_pushing.json). Each object is tried at
+every speed of a grid, from the nominal start:
+
+- `oracle`: an object counts when any speed lands it (what a pusher that knows the properties
+  can do, at best);
+- `best_single_speed`: the one speed that lands most objects (a pusher that knows nothing);
+- both per dynamic-friction bin.
+
+A task that needs friction has a wide oracle-to-single gap; a feasible one an oracle near 1.
+
+    python analysis/edge_slide_feasibility.py --release-x 0.45,0.50,0.55 --objects 100 --json
+"""
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+
+import numpy as np
+
+SPEEDS = (0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6)
+"""Command speeds tried per object [m/s] (the task's max_pusher_speed is 0.6 m/s)."""
+MU_BINS = ((0.05, 0.1), (0.1, 0.2), (0.2, 0.3))
+
+
+def release_episode(env, obs, speed, release_x):
+    """One line-up, push at `speed` [m/s] and stop short of `release_x` [m]; -> (success,
+    failure, the box's final x [m]). The episode ends at the task's own outcome, or when the
+    pusher has stopped and the box rests."""
+    from drake_pns.envs.expert import PUSH, PUSH_LATERAL_GAIN, EdgePushExpert, _rot, stopping_distance
+
+    pset = env.property_set
+    com = np.array([env.properties[pset.index("com_x")], env.properties[pset.index("com_y")]])
+    expert = EdgePushExpert(1)
+    expert.reset()
+    phase, direction, stopped_at = "line_up", None, None
+    result = None
+    for step in range(env.horizon_steps):
+        if phase == "line_up":
+            action = expert(obs[None], env.properties[None], env.target[None])[0]
+            if expert.phase[0] == PUSH:
+                phase, direction = "push", expert.direction[0].copy()
+        if phase == "push":
+            pusher_x = float(obs[3])
+            if pusher_x + speed * env.control_dt + stopping_distance(speed) >= release_x:
+                phase, stopped_at = "stopped", step
+            else:  # along the line, held on it as the expert does (else a slow push turns the box)
+                normal = np.array([-direction[1], direction[0]])
+                lateral = float((obs[3:5] - (obs[0:2] + _rot(obs[2]) @ com)) @ normal)
+                action = (speed * direction - PUSH_LATERAL_GAIN * lateral * normal) / env.layout.max_pusher_speed
+        if phase == "stopped":
+            action = np.zeros(2)
+        result = env.step(action)
+        obs = result.obs
+        if result.terminated or result.truncated:
+            break
+        if phase == "stopped" and step - stopped_at > 3:
+            v = env.sim.object_velocity()
+            if np.hypot(v[0], v[1]) < 0.01:
+                break
+    return bool(result.success), bool(result.failure), float(env.sim.object_pose()[0])
+
+
+def feasibility(release_xs, *, objects, seed, speeds=SPEEDS, progress=None):
+    from drake_pns.envs.drake_env import ManipulationEnv
+    from drake_pns.training.pipeline import PipelineConfig
+
+    cfg = PipelineConfig.for_task("edge_pushing").resolved()
+    env_cfg = replace(
+        cfg.task_policy.vec.env,
+        mode="task",
+        randomize_initial_state=False,
+        exploration_start_probability=0.0,
+        goal_conditioned=False,
+    )
+    env = ManipulationEnv(env_cfg)
+    mu_k = env.property_set.index("dynamic_friction")
+    out = {}
+    for release_x in release_xs:
+        hits = np.zeros((objects, len(speeds)), dtype=bool)
+        falls = np.zeros((objects, len(speeds)), dtype=bool)
+        final_x = np.zeros((objects, len(speeds)))
+        mu = np.zeros(objects)
+        start = time.perf_counter()
+        for i in range(objects):
+            for j, v in enumerate(speeds):
+                obs = env.reset(np.random.default_rng([seed, i]))
+                hits[i, j], falls[i, j], final_x[i, j] = release_episode(env, obs, v, release_x)
+            mu[i] = env.properties[mu_k]
+            if progress:
+                progress(release_x, i + 1)
+        best = int(hits.sum(axis=0).argmax())
+
+        def rates(mask):
+            n = int(mask.sum())
+            return {
+                "objects": n,
+                "oracle": float(hits[mask].any(axis=1).mean()) if n else None,
+                "best_single_speed": float(hits[mask, best].mean()) if n else None,
+            }
+
+        out[f"{release_x:.3f}"] = {
+            **rates(np.ones(objects, dtype=bool)),
+            "best_single_speed_m_per_s": speeds[best],
+            "success_by_speed": [round(float(h), 3) for h in hits.mean(axis=0)],
+            "fall_by_speed": [round(float(f), 3) for f in falls.mean(axis=0)],
+            "final_x_mean_by_speed_m": [round(float(x), 3) for x in final_x.mean(axis=0)],
+            "by_dynamic_friction": {f"[{lo}, {hi}]": rates((mu >= lo) & (mu <= hi)) for lo, hi in MU_BINS},
+            "wall_s": round(time.perf_counter() - start, 1),
+        }
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--release-x", default="0.45,0.50,0.55", help="pusher x [m] to stop short of, comma-separated")
+    ap.add_argument("--objects", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=9090)
+    ap.add_argument("--speeds", default=",".join(str(s) for s in SPEEDS), help="command speeds [m/s]")
+    ap.add_argument("--json", action="store_true", help="print the summary as one JSON line at the end")
+    args = ap.parse_args(argv)
+    if args.objects < 1:
+        ap.error(f"--objects must be >= 1, got {args.objects}")
+    try:
+        release_xs = tuple(float(x) for x in args.release_x.split(","))
+        speeds = tuple(float(s) for s in args.speeds.split(","))
+    except ValueError as err:
+        ap.error(f"--release-x / --speeds take comma-separated numbers ({err})")
+    from drake_pns.layout import EDGE_PUSHING
+
+    ws = EDGE_PUSHING.pusher_workspace
+    bad = [x for x in release_xs if not ws.x_min < x <= ws.x_max]
+    if bad:
+        ap.error(f"--release-x {bad} outside the workspace's x range ({ws.x_min}, {ws.x_max}] m")
+    if any(not 0.0 < s <= EDGE_PUSHING.max_pusher_speed for s in speeds):
+        ap.error(f"--speeds lie in (0, {EDGE_PUSHING.max_pusher_speed}] m/s, got {list(speeds)}")
+    out = feasibility(
+        release_xs,
+        objects=args.objects,
+        seed=args.seed,
+        speeds=speeds,
+        progress=lambda x, n: print(f"release x {x:.3f} m: {n}/{args.objects} objects", file=sys.stderr)
+        if n % 20 == 0
+        else None,
+    )
+    for x, r in out.items():
+        print(
+            f"release x {x} m: oracle {r['oracle']:.3f}, best single speed "
+            f"({r['best_single_speed_m_per_s']} m/s) {r['best_single_speed']:.3f}  [{r['wall_s']} s]"
+        )
+        for name, b in r["by_dynamic_friction"].items():
+            if b["objects"]:
+                print(f"  mu_d {name}: {b['objects']} objects, oracle {b['oracle']:.3f}, single {b['best_single_speed']:.3f}")
+        print(f"  success by speed {r['success_by_speed']}, falls {r['fall_by_speed']}")
+    if args.json:
+        print(json.dumps({"objects": args.objects, "seed": args.seed, "speeds": list(speeds), "release_x": out}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
