@@ -60,7 +60,9 @@ def release_episode(env, obs, speed, release_x):
             else:  # along the line, held on it as the expert does (else a slow push turns the box)
                 normal = np.array([-direction[1], direction[0]])
                 lateral = float((obs[3:5] - (obs[0:2] + _rot(obs[2]) @ com)) @ normal)
-                action = (speed * direction - PUSH_LATERAL_GAIN * lateral * normal) / env.layout.max_pusher_speed
+                action = (
+                    speed * direction - PUSH_LATERAL_GAIN * lateral * normal
+                ) / env.layout.max_pusher_speed
         if phase == "stopped":
             action = np.zeros(2)
         result = env.step(action)
@@ -72,6 +74,16 @@ def release_episode(env, obs, speed, release_x):
             if np.hypot(v[0], v[1]) < 0.01:
                 break
     return bool(result.success), bool(result.failure), float(env.sim.object_pose()[0])
+
+
+def _rates(hits, best, mask):
+    """Oracle (any speed) and single-speed (column `best`) success over the objects in `mask`."""
+    n = int(mask.sum())
+    return {
+        "objects": n,
+        "oracle": float(hits[mask].any(axis=1).mean()) if n else None,
+        "best_single_speed": float(hits[mask, best].mean()) if n else None,
+    }
 
 
 def feasibility(release_xs, *, objects, seed, speeds=SPEEDS, progress=None):
@@ -103,22 +115,15 @@ def feasibility(release_xs, *, objects, seed, speeds=SPEEDS, progress=None):
             if progress:
                 progress(release_x, i + 1)
         best = int(hits.sum(axis=0).argmax())
-
-        def rates(mask):
-            n = int(mask.sum())
-            return {
-                "objects": n,
-                "oracle": float(hits[mask].any(axis=1).mean()) if n else None,
-                "best_single_speed": float(hits[mask, best].mean()) if n else None,
-            }
-
         out[f"{release_x:.3f}"] = {
-            **rates(np.ones(objects, dtype=bool)),
+            **_rates(hits, best, np.ones(objects, dtype=bool)),
             "best_single_speed_m_per_s": speeds[best],
             "success_by_speed": [round(float(h), 3) for h in hits.mean(axis=0)],
             "fall_by_speed": [round(float(f), 3) for f in falls.mean(axis=0)],
             "final_x_mean_by_speed_m": [round(float(x), 3) for x in final_x.mean(axis=0)],
-            "by_dynamic_friction": {f"[{lo}, {hi}]": rates((mu >= lo) & (mu <= hi)) for lo, hi in MU_BINS},
+            "by_dynamic_friction": {
+                f"[{lo}, {hi}]": _rates(hits, best, (mu >= lo) & (mu <= hi)) for lo, hi in MU_BINS
+            },
             "wall_s": round(time.perf_counter() - start, 1),
         }
     return out
@@ -126,7 +131,9 @@ def feasibility(release_xs, *, objects, seed, speeds=SPEEDS, progress=None):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--release-x", default="0.45,0.50,0.55", help="pusher x [m] to stop short of, comma-separated")
+    ap.add_argument(
+        "--release-x", default="0.45,0.50,0.55", help="pusher x [m] to stop short of, comma-separated"
+    )
     ap.add_argument("--objects", type=int, default=100)
     ap.add_argument("--seed", type=int, default=9090)
     ap.add_argument("--speeds", default=",".join(str(s) for s in SPEEDS), help="command speeds [m/s]")
@@ -152,9 +159,11 @@ def main(argv=None):
         objects=args.objects,
         seed=args.seed,
         speeds=speeds,
-        progress=lambda x, n: print(f"release x {x:.3f} m: {n}/{args.objects} objects", file=sys.stderr)
-        if n % 20 == 0
-        else None,
+        progress=lambda x, n: (
+            print(f"release x {x:.3f} m: {n}/{args.objects} objects", file=sys.stderr)
+            if n % 20 == 0
+            else None
+        ),
     )
     for x, r in out.items():
         print(
@@ -163,10 +172,14 @@ def main(argv=None):
         )
         for name, b in r["by_dynamic_friction"].items():
             if b["objects"]:
-                print(f"  mu_d {name}: {b['objects']} objects, oracle {b['oracle']:.3f}, single {b['best_single_speed']:.3f}")
+                print(
+                    f"  mu_d {name}: {b['objects']} objects, oracle {b['oracle']:.3f}, single {b['best_single_speed']:.3f}"
+                )
         print(f"  success by speed {r['success_by_speed']}, falls {r['fall_by_speed']}")
     if args.json:
-        print(json.dumps({"objects": args.objects, "seed": args.seed, "speeds": list(speeds), "release_x": out}))
+        print(
+            json.dumps({"objects": args.objects, "seed": args.seed, "speeds": list(speeds), "release_x": out})
+        )
     return 0
 
 
