@@ -301,8 +301,8 @@ def test_estimated_policy_warm_start_clones_the_actor_on_the_fitted_estimate(tmp
 
 def test_recurrent_policy_warm_start_clones_the_demonstrations_as_sequences(tmp_path):
     """DR+LSTM's policy (dr_lstm): the demonstrations (step-major samples) become per-environment
-    sequences of [newest observation, goal]; the warm start and two PPO updates run, and the
-    checkpoint loads as the recurrent policy."""
+    sequences of [newest observation, goal]; the warm start and two anchored PPO updates run,
+    and the checkpoint loads as the recurrent policy."""
     from drake_pns.bundle import load_task_policy
     from drake_pns.training.task_policy import _as_sequences
 
@@ -318,10 +318,16 @@ def test_recurrent_policy_warm_start_clones_the_demonstrations_as_sequences(tmp_
     assert seq["obs"].shape == (3, 2, 7) and seq["dones"][1].tolist() == [True, False]
     assert torch.equal(seq["obs"][1, 0], torch.cat([data["stack"][2, 0], data["goal"][2]]))  # step 1, env 0
     assert torch.equal(seq["actions"][2, 1], data["actions"][5])
-    out = train_task_policy(_tiny(128, property_input="none", recurrent=True, eval_episodes=10), tmp_path)
+    cfg = _tiny(128, property_input="none", recurrent=True, eval_episodes=10)
+    cfg = replace(cfg, ppo=replace(cfg.ppo, anchor_kl_coef=1.0))  # as the presets' anchored PPO
+    out = train_task_policy(cfg, tmp_path)
     ws = out["warm_start"]
     assert math.isfinite(ws["bc_train_mse"]) and math.isfinite(ws["bc_held_out_mse"])
     assert out["ppo_env_steps"] == 128 and out["updates"] == 2
+    # the KL to the cloned policy on the rollout's sequences: 0 while the actor is frozen (the
+    # critic warm-up update), then > 0 once PPO moves it
+    kl = [json.loads(x)["anchor_kl"] for x in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert kl[0] == 0.0 and kl[1] > 0.0
     loaded = load_task_policy(tmp_path / "best.pt", "striking")
     assert loaded.recurrent and loaded.hparams == policy.hparams
 

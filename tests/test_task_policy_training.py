@@ -148,7 +148,7 @@ def test_ppo_starts_from_an_earlier_runs_checkpoint(tmp_path):
 def test_an_anchored_run_saves_its_anchor_and_resumes_from_it(tmp_path):
     """ppo.anchor_kl_coef: anchor.pt is the policy PPO starts from (the init checkpoint's
     weights), the updates log the KL to it, and a resumed run pulls towards the same anchor;
-    the coefficient without a starting policy, with a recurrent one, or a resume without
+    the coefficient without a starting policy, or a resume without
     anchor.pt is a ConfigError. eval_starts: 'training' evaluates on the training starts."""
     import torch
 
@@ -178,7 +178,5 @@ def test_an_anchored_run_saves_its_anchor_and_resumes_from_it(tmp_path):
         train_task_policy(replace(more, total_env_steps=256), tmp_path / "anchored", resume=True)
     with pytest.raises(ConfigError, match="needs warm_start_steps or init_checkpoint"):
         replace(cfg, init_checkpoint="")
-    with pytest.raises(ConfigError, match="recurrent"):
-        replace(cfg, recurrent=True, property_input="none")
     with pytest.raises(ConfigError, match="eval_starts"):
         replace(cfg, eval_starts="random")

@@ -194,8 +194,6 @@ class TaskPolicyConfig:
                 "TaskPolicyConfig.ppo.anchor_kl_coef: the anchor is the policy PPO starts from; "
                 "it needs warm_start_steps or init_checkpoint"
             )
-        if self.ppo.anchor_kl_coef > 0 and self.recurrent:
-            raise ConfigError("TaskPolicyConfig.ppo.anchor_kl_coef: not with a recurrent policy")
         if self.recurrent and self.property_input != "none":
             raise ConfigError(
                 f"TaskPolicyConfig.recurrent: a recurrent policy reads no property, not {self.property_input!r}"
@@ -581,6 +579,12 @@ def _ppo_step(run, rollout, h0=None):
             inputs = (data[k][:, idx] for k in ("obs", "dones", "actions"))
             terms = policy.evaluate(*inputs, hidden, freeze_actor=freeze_actor)
             return tuple(t.transpose(0, 1) for t in terms)  # env-major, as the batch
+
+        if run.anchor is not None:  # the anchor's action distribution on the same sequences,
+            # read from the policy's memory at the rollout start (the anchor keeps none of its own)
+            with torch.no_grad():
+                terms = run.anchor.evaluate(*(data[k] for k in ("obs", "dones", "actions")), h0)
+            batch["anchor_mean"], batch["anchor_std"] = (t.transpose(0, 1) for t in terms[3:5])
     else:
         batch = rollout.samples()
         if run.anchor is not None:
