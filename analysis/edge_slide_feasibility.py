@@ -129,6 +129,59 @@ def feasibility(release_xs, *, objects, seed, speeds=SPEEDS, progress=None):
     return out
 
 
+def expert_run(release_x, *, episodes, seed, calibration_episodes=300, blinds=((),), start_probability=0.0):
+    """The privileged `EdgeStrikeExpert` releasing short of `release_x` [m]: its slide model
+    calibrated on two rounds of `calibration_episodes` (as the task-policy stage calibrates the
+    strike expert), then `episodes` one-shot episodes of the preset's task-policy environment
+    (randomised starts, `start_probability` of them probed) per entry of `blinds` (property
+    names told at mid-range instead of the truth). -> dict."""
+    from drake_pns.envs.drake_env import ManipulationEnv
+    from drake_pns.envs.expert import EdgeStrikeExpert, calibrate_slide_model
+    from drake_pns.training.pipeline import PipelineConfig
+
+    cfg = PipelineConfig.for_task("edge_pushing").resolved()
+    env_cfg = replace(
+        cfg.task_policy.vec.env,
+        mode="task",
+        exploration_start_probability=start_probability,
+        goal_conditioned=False,
+    )
+    start = time.perf_counter()
+    model, calibration = calibrate_slide_model(
+        env_cfg,
+        rounds=((calibration_episodes, 0.6, 1.5), (calibration_episodes, 0.85, 1.15)),
+        seed=seed + 17,
+        expert=lambda n, m: EdgeStrikeExpert(n, m, release_x=release_x),
+    )
+    env = ManipulationEnv(env_cfg)
+    pset = env.property_set
+    out = {"release_x_m": release_x, "calibration": calibration["rounds"], "episodes": episodes}
+    for blind in blinds:
+        rng = np.random.default_rng(seed)
+        expert = EdgeStrikeExpert(1, model, release_x=release_x)
+        success = falls = 0
+        for _ in range(episodes):
+            obs = env.reset(rng)
+            expert.reset()
+            told = env.properties.copy()
+            for name in blind:
+                k = pset.index(name)
+                told[k] = 0.5 * (pset.low[k] + pset.high[k])
+            for _ in range(env.horizon_steps):
+                result = env.step(expert(obs[None], told[None], env.target[None])[0])
+                obs = result.obs
+                if result.terminated or result.truncated:
+                    break
+            success += int(result.success)
+            falls += int(result.failure)
+        out["told everything" if not blind else "blind " + ",".join(blind)] = {
+            "success_rate": success / episodes,
+            "failure_rate": falls / episodes,
+        }
+    out["wall_s"] = round(time.perf_counter() - start, 1)
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument(
@@ -138,6 +191,17 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=9090)
     ap.add_argument("--speeds", default=",".join(str(s) for s in SPEEDS), help="command speeds [m/s]")
     ap.add_argument("--json", action="store_true", help="print the summary as one JSON line at the end")
+    ap.add_argument(
+        "--expert",
+        type=int,
+        default=0,
+        metavar="EPISODES",
+        help="instead: the calibrated EdgeStrikeExpert on this many episodes per --release-x, told "
+        "everything, blind to friction, blind to the CoM, blind to both",
+    )
+    ap.add_argument(
+        "--start-probability", type=float, default=0.0, help="--expert: share of probed starts, 0-1"
+    )
     args = ap.parse_args(argv)
     if args.objects < 1:
         ap.error(f"--objects must be >= 1, got {args.objects}")
@@ -154,6 +218,19 @@ def main(argv=None):
         ap.error(f"--release-x {bad} outside the workspace's x range ({ws.x_min}, {ws.x_max}] m")
     if any(not 0.0 < s <= EDGE_PUSHING.max_pusher_speed for s in speeds):
         ap.error(f"--speeds lie in (0, {EDGE_PUSHING.max_pusher_speed}] m/s, got {list(speeds)}")
+    if args.expert:
+        blinds = ((), ("dynamic_friction", "static_friction"), ("com_x", "com_y"))
+        blinds += (blinds[1] + blinds[2],)
+        for x in release_xs:
+            r = expert_run(
+                x,
+                episodes=args.expert,
+                seed=args.seed,
+                blinds=blinds,
+                start_probability=args.start_probability,
+            )
+            print(json.dumps(r) if args.json else r)
+        return 0
     out = feasibility(
         release_xs,
         objects=args.objects,

@@ -273,6 +273,35 @@ def test_the_push_expert_is_refused_for_striking():
         EdgePushExpert(2, "striking")
 
 
+def test_edge_strike_expert_releases_the_box_short_of_its_release_x():
+    """EdgeStrikeExpert (Edge Pushing with the box released short of the target): the pusher,
+    lagging as the arm does, never passes release_x, the box slides on past where it left the
+    pusher, and a faster strike (a smaller speed_scale, which scales the slide factor) slides it
+    further."""
+    from drake_pns.envs.drake_env import ManipulationEnv
+    from drake_pns.envs.expert import EdgeStrikeExpert
+    from drake_pns.training.pipeline import PipelineConfig
+
+    env_cfg = replace(PipelineConfig.for_task("edge_pushing").resolved().task_policy.vec.env, mode="task")
+    env = ManipulationEnv(replace(env_cfg, randomize_initial_state=False, exploration_start_probability=0.0))
+    final = []
+    for scale in (0.5, 2.0):
+        obs = env.reset(np.random.default_rng(0))  # mu_d 0.117
+        expert = EdgeStrikeExpert(1, release_x=0.55)
+        expert.reset()
+        expert.speed_scale[0] = scale
+        pusher_x = []
+        for _ in range(60):
+            obs = env.step(expert(obs[None], env.properties[None], env.target[None])[0]).obs
+            pusher_x.append(env.sim.pusher_xy()[0])
+        assert max(pusher_x) <= 0.55 and expert.phase[0] == 2  # stopped
+        final.append(env.sim.object_pose()[0])
+    # the box's centre leaves the pusher at <= 0.55 + 0.015 + 0.05 m
+    assert 0.63 < final[1] < final[0] - 0.03
+    with pytest.raises(ValueError, match="edge_pushing"):
+        EdgeStrikeExpert(1, task="striking")
+
+
 def test_estimated_policy_warm_start_clones_the_actor_on_the_fitted_estimate(tmp_path, monkeypatch):
     """A policy with its own estimator (the dr_stack_est baseline): the warm start fits the
     estimator to the demonstrations before the actor is cloned, every PPO update regresses it on

@@ -269,20 +269,28 @@ class StrikeExpert:
 
 
 def calibrate_slide_model(
-    env_config, *, rounds=((600, 0.5, 1.4), (600, 0.85, 1.15)), seed=0, model=SlideModel(), progress=None
+    env_config,
+    *,
+    rounds=((600, 0.5, 1.4), (600, 0.85, 1.15)),
+    seed=0,
+    model=SlideModel(),
+    progress=None,
+    expert=None,
 ):
     """Fit the slide model on Drake rollouts of the training environment (`env_config`, one
     environment in this process, true state measured). Each round runs `episodes` strikes with
     the current model, the slide factor scaled by U[lo, hi] per episode so the speeds bracket
-    the right one, and refits on that round's samples. Returns (model, report). 20-50 s a round on
-    this machine."""
+    the right one, and refits on that round's samples. `expert`: a callable (n, model) -> the
+    expert (default StrikeExpert; EdgeStrikeExpert for Edge Pushing). Returns (model, report).
+    20-50 s a round on this machine."""
     from drake_pns.envs.drake_env import ManipulationEnv
 
+    make = expert or (lambda n, m: StrikeExpert(n, m, task=env_config.task))
     env = ManipulationEnv(env_config)
     rng = np.random.default_rng(seed)
     report = {"rounds": []}
     for episodes, lo, hi in rounds:
-        expert = StrikeExpert(1, model)
+        expert = make(1, model)
         samples = {
             k: [] for k in ("mu", "e", "mass", "com_along", "com_across", "v", "carry", "slide", "lateral")
         }
@@ -438,4 +446,102 @@ class EdgePushExpert:
                 self.phase[i], self.held[i], self.lost[i] = LINE_UP, False, True
                 return np.zeros(2)
             return speed * a - PUSH_LATERAL_GAIN * lateral * n
+        return np.zeros(2)
+
+
+EDGE_RELEASE_MARGIN = 0.005
+"""[m] the Edge strike's pusher stops inside its workspace's far edge."""
+EDGE_AIM_SHORT = 0.01
+"""[m] the Edge strike aims its box this far short of the goal along the strike: the success
+disc reaches 0.10 m behind the goal, the table's edge 0.08 m beyond it (layout.EDGE_PUSHING)."""
+EDGE_MIN_SPEED = 0.1
+"""[m/s] the slowest Edge strike."""
+
+
+class EdgeStrikeExpert:
+    """Edge Pushing with the box released short of the target ("the same setup as Striking",
+    analysis/edge_slide_feasibility.py): `reset(mask)`, then `__call__(obs, props, goal)` ->
+    normalised actions (n, 2), as StrikeExpert.
+
+    It lines up behind the box on the line through its CoM as EdgePushExpert does, pushes along
+    that line at one speed v (held on it by the expert's lateral term) and stops so that the
+    pusher, with the arm's stopping distance, stays short of `release_x` (default: the
+    workspace's far edge less EDGE_RELEASE_MARGIN); the box slides on alone. v makes the box
+    slide d = k v^2 / (2 mu_d g) from where the command stops to EDGE_AIM_SHORT short of the
+    goal, k from the slide model (`calibrate_slide_model(..., expert=EdgeStrikeExpert)`), times
+    `speed_scale`. Phases and `record` as StrikeExpert's, so the same calibration fits it."""
+
+    def __init__(self, num_envs, model=SlideModel(), task="edge_pushing", release_x=None):
+        self.liner = EdgePushExpert(num_envs, task)
+        self.task = self.liner.task
+        L = self.task.layout
+        self.release_x = L.pusher_workspace.x_max - EDGE_RELEASE_MARGIN if release_x is None else release_x
+        self.model = model
+        self.max_speed = L.max_pusher_speed
+        self.dt = self.task.control_dt
+        pset = self.task.property_set
+        self._idx = {n: pset.index(n) for n in ("dynamic_friction", "restitution", "mass", "com_x", "com_y")}
+        self.phase = np.zeros(num_envs, dtype=int)
+        self.direction = np.zeros((num_envs, 2))
+        self.speed = np.zeros(num_envs)
+        self.speed_scale = np.ones(num_envs)
+        self.record = [dict() for _ in range(num_envs)]
+
+    def reset(self, mask=None):
+        mask = np.ones(self.phase.shape, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        self.liner.reset(mask)
+        self.phase[mask] = ALIGN
+        for i in np.flatnonzero(mask):
+            self.record[i] = {}
+
+    def __call__(self, obs, props, goal):
+        obs, props, goal = (np.asarray(x, dtype=float) for x in (obs, props, goal))
+        return (
+            np.stack([self._one(i, obs[i], props[i], goal[i]) for i in range(obs.shape[0])]) / self.max_speed
+        )
+
+    def _stop_x(self, v):
+        """Pusher x where a strike at v [m/s] has its command stopped, about [m]."""
+        return self.release_x - stopping_distance(v) - 0.5 * v * self.dt
+
+    def _one(self, i, obs, props, goal):
+        box, yaw, pusher = obs[0:2], obs[2], obs[3:5]
+        com = np.array([props[self._idx["com_x"]], props[self._idx["com_y"]]])
+        if self.phase[i] == ALIGN:
+            v_line_up = self.liner._one(i, obs, props, goal)
+            if self.liner.phase[i] != PUSH:
+                return v_line_up
+            a = self.liner.direction[i].copy()
+            n = np.array([-a[1], a[0]])
+            wcom = _rot(yaw) @ com
+            along, across = float(wcom @ a), float(wcom @ n)
+            mu, e, m = (props[self._idx[k]] for k in ("dynamic_friction", "restitution", "mass"))
+            v = 0.3
+            for _ in range(6):  # the release point and k depend on v: fixed-point iteration
+                carry = max((self._stop_x(v) - pusher[0]) / max(a[0], 0.3), 0.0)
+                slide = max(float((goal - box) @ a) - carry - EDGE_AIM_SHORT, 0.0)
+                k = self.model.factor(slide_features(mu, e, m, along, across, v, carry)) * self.speed_scale[i]
+                v = min(
+                    self.max_speed,
+                    max(EDGE_MIN_SPEED, math.sqrt(2.0 * mu * layout.GRAVITY * slide / max(float(k), 0.05))),
+                )
+            self.phase[i], self.direction[i], self.speed[i] = STRIKE, a, v
+            self.record[i] = {
+                "mu": mu,
+                "e": e,
+                "mass": m,
+                "com_along": along,
+                "com_across": across,
+                "v": v,
+                "carry": carry,
+                "direction": a.copy(),
+            }
+        if self.phase[i] == STRIKE:
+            v, a = self.speed[i], self.direction[i]
+            if pusher[0] + v * self.dt + stopping_distance(v) >= self.release_x:
+                self.phase[i] = STOP
+                return np.zeros(2)
+            n = np.array([-a[1], a[0]])
+            lateral = float((pusher - (box + _rot(yaw) @ com)) @ n)
+            return v * a - PUSH_LATERAL_GAIN * lateral * n
         return np.zeros(2)
