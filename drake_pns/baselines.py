@@ -301,13 +301,15 @@ def combine(summaries, env_steps, wall_s, seeds, *, explores):
 
 
 def over_seeds(config, seeds, train, *, explores, **evaluate):
-    """The results entry of a method: for each seed, `train(seed)` -> (bundle, env steps)
-    (timed), then the bundle on the shared episodes (evaluate_bundle with `evaluate`)."""
+    """The results entry of a method: for each seed, `train(seed)` -> (bundle, env steps) or
+    (bundle, env steps, training wall-clock [s]) (else timed here; a resumable training reports
+    its own, counted across the sittings of a resumed run), then the bundle on the shared
+    episodes (evaluate_bundle with `evaluate`)."""
     summaries, steps, wall = [], [], 0.0
     for s in seeds:
         t0 = time.perf_counter()
-        bundle, env_steps = train(s)
-        wall += time.perf_counter() - t0
+        bundle, env_steps, *trained_s = train(s)
+        wall += trained_s[0] if trained_s else time.perf_counter() - t0
         summary = evaluate_bundle(bundle, config, **evaluate)
         wall += summary["wall_s"]
         summaries.append(summary)
@@ -408,7 +410,7 @@ def _dr(method):
             )
             policy = load_task_policy(run_dir / "best.pt", config.task)
             # the task policy acts from step 0; the bundle's other parts are never used
-            return replace(reference, task_policy=policy), int(summary["env_steps"])
+            return replace(reference, task_policy=policy), int(summary["env_steps"]), float(summary["wall_s"])
 
         return over_seeds(config, config.seeds, train, explores=False, explore=False)
 
@@ -654,6 +656,7 @@ def _rma(config, ref_config, ref_report, log):
         )
         base = load_task_policy(run_dir / "phase1" / "best.pt", config.task)
         phase1_steps = int(phase1["env_steps"])
+        t1 = time.perf_counter()  # phase 1 took phase1["wall_s"] over all its sittings
         torch.manual_seed(s)  # the adaptation module's initialisation
         with VecEnv(teacher_vec_config(ref_config, s, config.workers)) as env:
             policy, phase2_steps, fits = fit_adaptation(
@@ -667,7 +670,8 @@ def _rma(config, ref_config, ref_report, log):
             )
         record = {"phase1_env_steps": phase1_steps, "phase2_env_steps": phase2_steps, "adaptation_mse": fits}
         save_checkpoint_of(config, "rma", s, policy, rma=record)
-        return replace(reference, task_policy=policy), phase1_steps + phase2_steps
+        wall_s = float(phase1["wall_s"]) + time.perf_counter() - t1
+        return replace(reference, task_policy=policy), phase1_steps + phase2_steps, wall_s
 
     return over_seeds(config, config.seeds, train, explores=False, explore=False)
 

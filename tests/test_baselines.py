@@ -133,6 +133,21 @@ def test_combine_over_seeds():
     assert combine(s[:1], [1], 1.0, (0,), explores=False)["exploration_success_rate"] is None
 
 
+def test_a_resumed_training_counts_the_wall_clock_of_every_sitting(monkeypatch):
+    """over_seeds: a training that reports its own wall-clock (resumable ones count every sitting
+    of a resumed run) is counted by it, not by this sitting's time; others are timed here."""
+    import drake_pns.baselines as bl
+
+    def evaluate(bundle, config, **kw):
+        return {"success_rate": 0.5, "episodes": 4, "wall_s": 2.0}
+
+    monkeypatch.setattr(bl, "evaluate_bundle", evaluate)
+    resumed = bl.over_seeds(None, (0, 1), lambda s: ("bundle", 10, 500.0), explores=False)
+    assert resumed["wall_s"] == pytest.approx(2 * (500.0 + 2.0)) and resumed["env_steps"] == 10
+    timed = bl.over_seeds(None, (0,), lambda s: ("bundle", 10), explores=False)
+    assert 2.0 <= timed["wall_s"] < 3.0
+
+
 def _check_dr_stack_est(run, entry):
     """dr_stack_est: dr's budget, a policy that reads its own estimate and not the properties,
     the estimator's regression after each PPO update lowering its error over the run."""
