@@ -115,10 +115,17 @@ STRIKING = TaskLayout(
 # (its leading face, half a box ahead, then 0.03 m from the edge); success within 0.10 m of the
 # target without the box falling. The box falls when its centre of mass leaves the table top (x > 0.8 m or
 # |y| > 0.5 m).
+# The paper's Edge Pushing "uses the same setup as Striking", whose workspace ends short of the
+# target: the pusher axis may not pass x = 0.55 m, so the box leaves the pusher with its centre at
+# x <= 0.615 m, short of the success disc (0.62-0.82 m), and must slide the rest. Measured
+# (analysis/edge_slide_feasibility.py, docs/EXPERIMENTS.md session 17): from 0.55 m a pusher
+# that knows the properties lands 0.97 of the boxes at the best of 9 speeds and one speed for all
+# lands 0.81; from 0.50 m the sticky half cannot slide far enough at the arm's 0.6 m/s; until
+# 2026-12-22 the workspace reached 0.75 m and a careful push needed no property (0.973).
 EDGE_PUSHING = TaskLayout(
     object_start=(0.35, 0.0),
     pusher_start=(0.23, 0.0),
-    pusher_workspace=Rect(0.10, 0.75, -0.25, 0.25),
+    pusher_workspace=Rect(0.10, 0.55, -0.25, 0.25),
     object_region=Rect(-0.8, 0.8, -0.5, 0.5),
     target_center=(0.72, 0.0),
     target_half_size=0.10,

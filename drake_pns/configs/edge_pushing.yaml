@@ -28,13 +28,15 @@ task_policy:
       stall_truncate_steps: 0
       # Half the task episodes start where the canonical probe leaves the scene after U[0, 2.5 s] (issue 13).
       exploration_start_probability: 0.5
-  # PPO from scratch on the free box collapsed to leaving it alone (held-out 0.01 at update 100): start from the
-  # planar-box task policy (1.72 M steps, `pns train --task edge_pushing` before the free box; models/warm_starts/).
-  init_checkpoint: models/warm_starts/edge_pushing_planar_task_policy.pt
-  # The first 10 PPO updates train only the critic: a fresh critic's noisy advantages would move the warm start.
-  critic_warmup_updates: 10
-  # PPO fine-tuning budget on the free box [env steps].
-  total_env_steps: 409600
+  # Expert warm start [env steps]: the actor clones the privileged Edge strike expert (envs/expert.py
+  # EdgeStrikeExpert: the box pushed along the line through its CoM and released short of the workspace
+  # edge at the speed its slide model gives) before PPO, as Striking. PPO from scratch collapsed to leaving
+  # the box alone (held-out 0.01 at update 100, the free box before 2026-12-22).
+  warm_start_steps: 256000
+  # The first 20 PPO updates train only the critic: its untrained noise would move the cloned actor.
+  critic_warmup_updates: 20
+  # PPO fine-tuning budget after the warm start [env steps]: 90 updates, 70 of them moving the actor.
+  total_env_steps: 368640
   # Held-out evaluation choosing best.pt every 10 PPO updates, over 200 episodes.
   eval_every: 10
   eval_episodes: 200
@@ -66,12 +68,3 @@ exploration:
     desired_kl: 0.005
     # Learning-rate cap of the adaptive schedule, for the same reason.
     max_learning_rate: 0.0003
-thresholds:
-  # The 70th percentile, not the default 90th, of the uncertainty at a forced switch over the
-  # successful episodes: at 90 the threshold lands at the prior's spread (0.55), because nine
-  # in ten boxes succeed whatever the estimate, and the box is never explored. Measured on the
-  # tuning seed 31337 (analysis/threshold_percentile.py, docs/EXPERIMENTS.md session 9): q 90 /
-  # 70 / 50 / 30 give success 0.87 / 0.88 / 0.87 / 0.87, exploration success 0.53 / 1.00 / 1.00
-  # / 1.00, exploration 0.19 / 0.60 / 0.89 / 1.51 s, switches by uncertainty 300 / 292 / 255 /
-  # 155 of 300; 70 is the largest q whose estimate meets the task-informed threshold.
-  q: 70.0

@@ -675,13 +675,8 @@ def warm_start_from_expert(
     gen = torch.Generator().manual_seed(config.vec.seed + 31)
     if config.warm_start_teacher:
         teacher, source = _teacher(config)
-    elif get_task(task) is STRIKING:
-        teacher, source = None, {"teacher": "drake_pns.envs.expert.StrikeExpert"}
-    else:  # Edge Pushing: the CoM-line push expert, which needs no calibration
-        from drake_pns.envs.expert import EdgePushExpert
-
-        teacher = _ExpertLabels(EdgePushExpert(config.vec.num_envs, task))
-        source = {"teacher": "drake_pns.envs.expert.EdgePushExpert"}
+    else:  # the task's strike expert, its slide model calibrated below
+        teacher, source = None, {"teacher": f"drake_pns.envs.expert.{_expert_class(task).__name__}"}
     key = demonstration_key(config, source)
     cached = _read_demonstrations(demonstration_cache, key)
     if cached is not None:
@@ -691,10 +686,8 @@ def warm_start_from_expert(
     else:
         calib = None
         if teacher is None:
-            from drake_pns.envs.expert import StrikeExpert
-
             model, calib = calibrate_expert(config, log)
-            teacher = _ExpertLabels(StrikeExpert(config.vec.num_envs, model))
+            teacher = _ExpertLabels(_expert_class(task)(config.vec.num_envs, model, task=task))
         data, demo = _expert_demonstrations(config, teacher, gen)
         _write_demonstrations(demonstration_cache, key, data, demo, calib, gen.get_state())
     calib_rounds = calib["rounds"] if calib else []
@@ -767,6 +760,14 @@ def _as_sequences(policy, data, num_envs):
     }
 
 
+def _expert_class(task):
+    """The privileged expert the task policy is warm-started from: StrikeExpert (Striking) or
+    EdgeStrikeExpert (Edge Pushing, the box released short of the target)."""
+    from drake_pns.envs.expert import EdgeStrikeExpert, StrikeExpert
+
+    return StrikeExpert if get_task(task) is STRIKING else EdgeStrikeExpert
+
+
 def calibrate_expert(config, log=print):
     """The expert's slide model from two rounds of warm_start_calibration_episodes strikes in
     the training environment (speeds scaled over [0.5, 1.4], then [0.85, 1.15] of the model's)
@@ -774,16 +775,18 @@ def calibrate_expert(config, log=print):
     from drake_pns.envs.expert import calibrate_slide_model
 
     n = config.warm_start_calibration_episodes
+    task = config.vec.env.task
     return calibrate_slide_model(
         config.vec.env,
         rounds=((n, 0.5, 1.4), (n, 0.85, 1.15)),
         seed=config.vec.seed + 17,
         progress=lambda r: log(f"expert calibration: {r}"),
+        expert=lambda k, model: _expert_class(task)(k, model, task=task),
     )
 
 
 class _ExpertLabels:
-    """A scripted expert (envs.expert: StrikeExpert, EdgePushExpert) as the demonstrations'
+    """A scripted expert (envs.expert: StrikeExpert, EdgeStrikeExpert) as the demonstrations'
     teacher: labels from the newest observation, the true properties and the goal; its
     per-environment phase resets where episodes end."""
 
