@@ -48,6 +48,9 @@ class Task:
     arm_response_file: str = ""
     """The deployed arm's measured response for this task's arm setup, in models/calibration/
     (`pns calibrate arm --task NAME`; drake_pns.scene.arm_response)."""
+    overhead_base_xy: tuple = ()
+    """(x, y) [m] of the overhead mount's base (drake_pns.scene.iiwa.iiwa_base_pose); () = above
+    the pusher workspace's centre."""
 
     @property
     def control_dt(self):
@@ -108,6 +111,9 @@ EDGE_PUSHING = Task(
     ends_out_of_reach=False,
     iiwa_mounts=("overhead",),
     arm_response_file="arm_response_edge_pushing.json",
+    # the gantry stays above the workspace it was calibrated on (x 0.10-0.75 m until 2026-12-22),
+    # 0.10 m ahead of today's workspace centre, so arm_response_edge_pushing.json still holds
+    overhead_base_xy=(0.425, 0.0),
 )
 
 TASKS = {t.name: t for t in (STRIKING, EDGE_PUSHING)}

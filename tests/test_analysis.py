@@ -546,23 +546,6 @@ def test_threshold_bootstrap_narrows_with_more_episodes(tmp_path, script, capsys
     assert mod.main([str(tmp_path / "missing.json")]) == 2
 
 
-def test_edge_push_expert_lands_boxes_and_refuses_bad_input(script):
-    """The privileged CoM-line pusher lands nearly every box of the preset's training scene
-    (0.997 on 300 episodes, docs/EXPERIMENTS.md session 16); unknown properties and bad
-    arguments are refused."""
-    mod = script("edge_push_expert")
-    out = mod.run(20, 11)
-    assert out["episodes"] == 20 and out["success_rate"] >= 0.9
-    assert out["success_rate"] + out["failure_rate"] <= 1.0
-    blind = mod.run(3, 11, blind=("com_x", "com_y"))
-    assert blind["blind"] == ["com_x", "com_y"] and 0.0 <= blind["success_rate"] <= 1.0
-    with pytest.raises(ValueError, match="unknown property"):
-        mod.run(1, 0, blind=("colour",))
-    for argv in (["--blind", "colour"], ["--episodes", "0"], ["--start-probability", "2"]):
-        with pytest.raises(SystemExit):
-            mod.main(argv)
-
-
 def test_a_push_through_the_com_keeps_an_off_centre_box_straight(script):
     """In the training scene a 30 cm push at the centre of a box whose CoM is 35 mm across it
     turns the box (88 deg) and stops it short; the same push on the line through the CoM carries

@@ -72,18 +72,22 @@ def test_horizon_truncates():
 
 
 def test_edge_box_sliding_off_the_table_fails():
+    from drake_pns.properties import EDGE_PUSHING
+
     env = ManipulationEnv(EnvConfig(task="edge_pushing", observation_noise=False))
     L = layout.EDGE_PUSHING
-    env.reset(np.random.default_rng(0), properties=None, initial_state=((0.6, 0.0, 0.0), (0.52, 0.0)))
-    for k in range(120):  # a 5-step shove towards the far edge, then back off: the box slides on
-        r = env.step(np.array([1.0, 0.0]) if k < 5 else np.array([-1.0, 0.0]))
+    slippery = EDGE_PUSHING.nominal()
+    slippery[:2] = 0.05  # static and dynamic friction
+    env.reset(np.random.default_rng(0), properties=slippery, initial_state=((0.585, 0.0, 0.0), (0.515, 0.0)))
+    for k in range(120):  # a 1-step shove towards the far edge, then back off: the box slides on
+        r = env.step(np.array([1.0, 0.0]) if k < 1 else np.array([-1.0, 0.0]))
         if r.terminated:
             break
     assert r.failure and r.reward == task_rules.FAILURE_REWARD
-    # the box's centre left the table (measured: x = 0.805 m at step 10); the pusher, backing
-    # off, is well inside its workspace (x = 0.49 m), so the box alone ended the episode
+    # the box's centre left the table; the pusher, backing off, is inside its workspace (it
+    # cannot pass x = 0.55 m), so the box alone ended the episode
     assert env.sim.object_pose()[0] > 0.5 * layout.TABLE_SIZE[0]
-    assert L.pusher_workspace.contains(*env.sim.pusher_xy()) and env.sim.pusher_xy()[0] < 0.6
+    assert L.pusher_workspace.contains(*env.sim.pusher_xy())
 
 
 def test_bad_property_is_rejected_before_simulation(env):

@@ -257,15 +257,16 @@ def test_a_cached_warm_start_trains_the_same_policy(tmp_path):
     assert demonstration_key(_tiny(128), teacher) == entry.stem  # PPO's budget is not the warm start's
 
 
-def test_edge_pushing_warm_start_clones_the_push_expert(tmp_path):
-    """Edge Pushing's expert warm start takes its demonstrations from the CoM-line push expert,
-    with no slide-model calibration, and the clone's actions follow them."""
+def test_edge_pushing_warm_start_clones_the_edge_strike_expert(tmp_path):
+    """Edge Pushing's expert warm start calibrates the Edge strike expert's slide model (two
+    rounds, as Striking's) and takes its demonstrations from it; the clone's actions follow them."""
     cfg = replace(_tiny(64), vec=VecEnvConfig(env=EnvConfig(task="edge_pushing"), num_envs=8, num_workers=1))
     out = train_task_policy(cfg, tmp_path)
     ws = out["warm_start"]
-    assert ws["teacher"] == "drake_pns.envs.expert.EdgePushExpert" and ws["calibration"] == []
+    assert ws["teacher"] == "drake_pns.envs.expert.EdgeStrikeExpert" and len(ws["calibration"]) == 2
     assert ws["demonstration_env_steps"] == 160 and ws["bc_train_mse"] < 1.0
-    assert not (tmp_path / "warm_start" / "slide_model.json").exists()
+    model = json.loads((tmp_path / "warm_start" / "slide_model.json").read_text())["model"]
+    assert len(model["k_coef"]) == 10
 
 
 def test_the_push_expert_is_refused_for_striking():

@@ -8,6 +8,7 @@ from pydrake.all import AddMultibodyPlantSceneGraph, DiagramBuilder, MultibodyPl
 
 from drake_pns import layout
 from drake_pns.scene import iiwa
+from drake_pns.tasks import get_task
 
 PACKAGE_XML = str(Path(__file__).resolve().parents[1] / "models" / "package.xml")
 TASKS = ("striking", "edge_pushing")
@@ -72,7 +73,10 @@ def test_ik_reaches_workspace_corners_at_tip_height(task):
     ctx = plant.CreateDefaultContext()
     ws = layout.LAYOUTS[task].pusher_workspace
     z = layout.PUSHER_CLEARANCE
-    q_prev = iiwa.SolveTipIK(plant, ctx, h, [*ws.center, z], iiwa.nominal_guess(X_WBase, ws.center))
+    # seeded at the workspace centre, or under an overhead base placed elsewhere (Edge Pushing's
+    # hangs 0.10 m ahead of the centre: seeded at the centre, IK lands with joint 1 at its limit)
+    seed = get_task(task).overhead_base_xy or ws.center
+    q_prev = iiwa.SolveTipIK(plant, ctx, h, [*seed, z], iiwa.nominal_guess(X_WBase, seed))
     for x, y in [(ws.x_min, ws.y_min), (ws.x_max, ws.y_min), (ws.x_max, ws.y_max), (ws.x_min, ws.y_max)]:
         q = iiwa.SolveTipIK(plant, ctx, h, [x, y, z], q_prev)
         assert np.all(q >= iiwa.IIWA_Q_LOWER) and np.all(q <= iiwa.IIWA_Q_UPPER)

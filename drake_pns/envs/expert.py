@@ -1,5 +1,6 @@
-"""Privileged experts: the strike expert of Striking (the task policy's warm start, ours;
-docs/DESIGN.md) and the CoM-line push expert of Edge Pushing (`EdgePushExpert`, below).
+"""Privileged experts, the task policies' warm starts (ours; docs/DESIGN.md): the strike expert
+of Striking and the Edge strike expert of Edge Pushing (`EdgeStrikeExpert`, below, which lines
+up as the CoM-line push expert `EdgePushExpert` does).
 
 numpy only at import (the calibration imports the Drake environment when it runs). The expert
 reads what the privileged task policy reads, the noisy observation [puck x, y, yaw, pusher x, y],
@@ -371,8 +372,9 @@ class EdgePushExpert:
     on the line, and slows at PUSH_DECEL_FRACTION x mu_d g. A push through the CoM does not turn
     the box, where a push at its centre turns an off-centre box 86-120 deg over 30 cm (training
     and hydroelastic scene alike). When the box turns away or the pusher slips off, it steps back
-    and lines up again. Measured (`analysis/edge_push_expert.py`, docs/EXPERIMENTS.md session 16):
-    0.997 of 300 boxes, and 0.973 when told none of friction and CoM."""
+    and lines up again. On Edge Pushing as it was until 2026-12-22 (the workspace reaching past
+    the target) it landed 0.997 of 300 boxes, and 0.973 when told none of friction and CoM
+    (docs/EXPERIMENTS.md session 16); today it is EdgeStrikeExpert's line-up."""
 
     def __init__(self, num_envs, task="edge_pushing"):
         from drake_pns.tasks import get_task

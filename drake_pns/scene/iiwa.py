@@ -134,8 +134,8 @@ def iiwa_base_pose(task="striking", mount=None):
     -y (towards the base) 0.2 m/s. At base z = 0 the centre lane strikes at >= 0.99 (1.0 cmd)
     and 1.21 m/s (1.2 cmd), but the near edge y = -0.2 is then out of reach.
     mount="overhead": the arm hangs from a gantry, base z axis pointing down,
-    IIWA_OVERHEAD_BASE_HEIGHT above the task's pusher-workspace centre: (-0.075, 0, 1.30) for
-    Striking, (0.425, 0, 1.30) for Edge Pushing. Striking from here tops out at ~0.83 m/s on the
+    IIWA_OVERHEAD_BASE_HEIGHT above the task's pusher-workspace centre or Task.overhead_base_xy:
+    (-0.075, 0, 1.30) for Striking, (0.425, 0, 1.30) for Edge Pushing. Striking from here tops out at ~0.83 m/s on the
     centre lane. The arm links have no collision geometry, so the object passes beneath them.
     mount="table_end" (Striking only): base upright on a 0.30 m riser on the table's -x end at
     (-0.55, 0, 0.30): only 0.8 deg inside the joint limits and slow in +x (0.46 m/s at the puck).
@@ -145,7 +145,7 @@ def iiwa_base_pose(task="striking", mount=None):
     if mount not in task.iiwa_mounts:
         raise ValueError(f"no {mount!r} base pose for task {task.name!r} (see the docstring)")
     if mount == "overhead":
-        cx, cy = task.layout.pusher_workspace.center
+        cx, cy = task.overhead_base_xy or task.layout.pusher_workspace.center
         return RigidTransform(RotationMatrix.MakeXRotation(np.pi), [cx, cy, IIWA_OVERHEAD_BASE_HEIGHT])
     if mount == "side":
         return RigidTransform(list(IIWA_SIDE_MOUNT_POSITION))
