@@ -19,7 +19,7 @@ def test_tiny_config_keeps_the_presets_warm_starts_with_tiny_budgets(tmp_path):
     assert cfg.physics.object_joint == "free"  # the preset's physics survives
     dump_config(cfg, tmp_path / "c.yaml")
     assert load_config(PipelineConfig, tmp_path / "c.yaml") == cfg
-    assert smoke_numbers.tiny_config("edge_pushing").task_policy.warm_start_steps == 0
+    assert smoke_numbers.tiny_config("edge_pushing").task_policy.warm_start_steps == 96  # as Striking
 
 
 def test_differences_ignore_timings_and_run_folders_but_not_numbers():
