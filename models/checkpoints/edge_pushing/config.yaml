@@ -55,7 +55,7 @@ task_policy:
     final_fraction: 0.1
     anchor_kl_coef: 3.0
   rollout_steps: 16
-  total_env_steps: 409600
+  total_env_steps: 368640
   checkpoint_every: 10
   success_window: 10
   eval_every: 10
@@ -65,16 +65,16 @@ task_policy:
   init_std: 1.0
   tensorboard: true
   reward_scale: 0.1
-  warm_start_steps: 0
+  warm_start_steps: 256000
   warm_start_calibration_episodes: 600
   warm_start_action_noise: 0.1
   warm_start_epochs: 30
   warm_start_init_std: 0.1
   warm_start_teacher: ''
-  critic_warmup_updates: 10
+  critic_warmup_updates: 20
   property_input: privileged
   stack: 5
-  init_checkpoint: models/warm_starts/edge_pushing_planar_task_policy.pt
+  init_checkpoint: ''
   init_checkpoint_std: 0.0
   recurrent: false
 sensitivity:
@@ -169,6 +169,6 @@ exploration:
 thresholds:
   episodes: 300
   seed: 4242
-  q: 70.0
+  q: 90.0
   min_switch_step: 0
   min_exploration_time_s: 0.0
