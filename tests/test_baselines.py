@@ -289,21 +289,25 @@ def test_results_name_the_reference_relative_to_the_working_directory(tmp_path, 
 
 
 def test_dr_baselines_distil_a_checkpoint_our_task_policy_starts_from():
-    """Edge Pushing's task policy starts from the planar run's checkpoint, which a DR network
-    cannot load: its DR baselines clone that checkpoint first (warm_start_teacher), the
-    demonstrations counted in their budget; Striking's keep the expert warm start."""
+    """A task policy that starts from a checkpoint (Edge Pushing's did until 2026-12-22: the
+    planar run's), which a DR network cannot load: the DR baselines clone that checkpoint first
+    (warm_start_teacher), the demonstrations counted in their budget; an expert warm start
+    (Striking's, and Edge Pushing's since) is kept."""
     from drake_pns.baselines import TEACHER_DEMONSTRATION_STEPS, dr_config
     from drake_pns.config import load_config
     from drake_pns.training.pipeline import PipelineConfig
 
-    root = Path(__file__).resolve().parents[1] / "models" / "checkpoints"
-    edge = load_config(PipelineConfig, root / "edge_pushing" / "config.yaml")
+    root = Path(__file__).resolve().parents[1] / "models"
+    edge = load_config(PipelineConfig, root / "checkpoints" / "edge_pushing" / "config.yaml")
+    assert edge.task_policy.warm_start_steps > 0 and not edge.task_policy.init_checkpoint
+    planar = str(root / "warm_starts" / "edge_pushing_planar_task_policy.pt")
+    edge = replace(edge, task_policy=replace(edge.task_policy, warm_start_steps=0, init_checkpoint=planar))
     cfg = dr_config(edge, "dr", 3, 1_000_000, 0)
     assert cfg.init_checkpoint == "" and cfg.warm_start_teacher == edge.task_policy.init_checkpoint
     assert cfg.warm_start_steps == TEACHER_DEMONSTRATION_STEPS
     assert cfg.total_env_steps == 1_000_000 - TEACHER_DEMONSTRATION_STEPS
     assert (cfg.stack, cfg.property_input, cfg.vec.seed) == (1, "none", 3)
-    striking = load_config(PipelineConfig, root / "striking" / "config.yaml")
+    striking = load_config(PipelineConfig, root / "checkpoints" / "striking" / "config.yaml")
     s = dr_config(striking, "dr_stack", 0, 1_000_000, 290_085)
     assert s.warm_start_teacher == "" and s.warm_start_steps == striking.task_policy.warm_start_steps
     assert s.total_env_steps == 1_000_000 - 290_085

@@ -63,8 +63,8 @@ def test_preset_resolves_to_the_replace_chain_it_replaced(task):
     # the task episodes started from probed scenes (none then), and since session 12 (2026-12-21)
     # its anchored PPO with an evaluation every 10 updates (the area feet are physics), and since
     # session 11 its Transformer estimator (LSTM then); Edge
-    # Pushing's since its free-box run (2026-12-21), its thresholds' percentile (q 70) and, since
-    # session 13, its anchored PPO, below.
+    # Pushing's since its free-box run (2026-12-21), since session 13 its anchored PPO, and since
+    # the released box (2026-12-22) its expert warm start, below.
     old = load_config(PipelineConfig, DATA / f"for_task_{task}.yaml")
     preset = PipelineConfig.for_task(task)
     tp, ex = preset.task_policy, preset.exploration
@@ -86,7 +86,7 @@ def test_preset_resolves_to_the_replace_chain_it_replaced(task):
             eval_every=100,
             eval_episodes=100,
             critic_warmup_updates=0,
-            init_checkpoint="",
+            warm_start_steps=0,
             ppo=replace(tp.ppo, anchor_kl_coef=0.0),
         )
         ex = replace(
@@ -100,9 +100,6 @@ def test_preset_resolves_to_the_replace_chain_it_replaced(task):
             reward_scale=1.0,
             refit_episodes=0,
         )
-        # the uncertainty thresholds' percentile, 70 since the same day (docs/EXPERIMENTS.md session 9)
-        assert preset.thresholds.q == 70.0
-        preset = replace(preset, thresholds=replace(preset.thresholds, q=90.0))
     preset = replace(
         preset,
         physics=PhysicsConfig(),

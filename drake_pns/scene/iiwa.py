@@ -500,7 +500,8 @@ def AddPlanarDiffIK(
     `builder`) and returns PlanarDiffIKHandles. Export ``handles.command_input`` (v_WTip_xy,
     m/s) or connect it. `control_dt` [s] is the period of the tip-pose integrator, diff IK and the
     derivative; `tip_height` [m] defaults to layout.PUSHER_CLEARANCE; `workspace` (layout.Rect)
-    defaults to the Striking pusher workspace; `q_nominal` defaults to IK at its centre;
+    defaults to the Striking pusher workspace; `q_nominal` defaults to IK at its centre (under
+    the base for an overhead base);
     `max_tip_acceleration` [m/s^2] rate-limits the command (default IIWA_MAX_TIP_ACCELERATION).
     Connects the arm's desired-state AND actuation input ports (inverse-dynamics feed-forward
     of the desired trajectory). `edge_deceleration` [m/s^2] (default: the tip acceleration
@@ -516,7 +517,10 @@ def AddPlanarDiffIK(
     workspace = layout.STRIKING.pusher_workspace if workspace is None else workspace
     controller_plant, ctrl = MakeIiwaControllerPlant(handles.X_WBase)
     if q_nominal is None:
-        cx, cy = workspace.center
+        # an overhead base (z axis down) hangs above where its IK is seeded: Edge Pushing's 0.10 m
+        # ahead of its workspace centre, where a seed at the centre puts joint 1 at its limit
+        overhead = handles.X_WBase.rotation().matrix()[2, 2] < 0.0
+        cx, cy = handles.X_WBase.translation()[:2] if overhead else workspace.center
         q_nominal = SolveTipIK(
             controller_plant,
             controller_plant.CreateDefaultContext(),
