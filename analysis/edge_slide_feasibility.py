@@ -1,13 +1,14 @@
 """Edge Pushing read as "the same setup as Striking": can the arm-limited pusher release the box
-short of the target and let it slide to the edge, and does it then need the box's friction?
+short of the target and let it slide to the edge, and does it then need the box's properties?
 
 The paper's Edge Pushing "uses the same setup as Striking, with the puck replaced by a fixed-size
-box", and Striking's workspace ends short of its target. Our `layout.EDGE_PUSHING` lets the pusher
-reach x = 0.75 m, past the target at 0.72 m, so a careful pusher carries the box to rest there
-(`analysis/edge_push_expert.py`: 0.973 told no property). This probe measures the other reading
-without changing the task: a scripted pusher lines up behind the box on the line through its CoM
-(as `drake_pns.envs.expert.EdgePushExpert`), pushes at one constant command speed v (held on
-that line by the expert's lateral term) and stops so
+box", and Striking's workspace ends short of its target. Until 2026-12-22 our
+`layout.EDGE_PUSHING` let the pusher reach x = 0.75 m, past the target at 0.72 m, so a careful
+pusher carried the box to rest there (0.973 told no property, docs/EXPERIMENTS.md session 16).
+This probe measured where the workspace should end instead (session 17; its 0.60 m row needs
+the workspace of before, commit f34fd73); it ends at 0.55 m since. A scripted pusher lines up
+behind the box on the line through its CoM (as `drake_pns.envs.expert.EdgePushExpert`), pushes
+at one constant command speed v (held on that line by the expert's lateral term) and stops so
 that it stays short of `--release-x` (its axis; the box slides on alone), in the Edge Pushing
 preset's training scene (free box on area feet, 1/168 s, the deployed arm's response, which
 caps the tip speed: models/calibration/arm_response_edge_pushing.json). Each object is tried at
@@ -19,8 +20,11 @@ every speed of a grid, from the nominal start:
 - both per dynamic-friction bin.
 
 A task that needs friction has a wide oracle-to-single gap; a feasible one an oracle near 1.
+`--expert N` runs the calibrated privileged `EdgeStrikeExpert` instead (N episodes per
+release x), told every property, and blind to friction, to the CoM and to both.
 
     python analysis/edge_slide_feasibility.py --release-x 0.45,0.50,0.55 --objects 100 --json
+    python analysis/edge_slide_feasibility.py --release-x 0.55 --expert 300 --json
 """
 
 import argparse
