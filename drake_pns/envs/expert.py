@@ -144,6 +144,21 @@ class SlideModel:
         return cls(k_coef=tuple(float(c) for c in d["k_coef"]), drift=tuple(float(c) for c in d["drift"]))
 
 
+def strike_record(mu, e, mass, com_along, com_across, v, carry, direction):
+    """What an expert's `record[i]` holds for one strike: the slide features' arguments and the
+    strike direction, which `calibrate_slide_model` pairs with the slide it measures."""
+    return {
+        "mu": mu,
+        "e": e,
+        "mass": mass,
+        "com_along": com_along,
+        "com_across": com_across,
+        "v": v,
+        "carry": carry,
+        "direction": np.array(direction, dtype=float),
+    }
+
+
 def fit_slide_model(samples):
     """Least squares on calibration samples (dict of arrays: mu, e, mass, com_along, com_across,
     v, carry, slide, lateral; from `calibrate_slide_model`). Samples whose pusher never carried
@@ -238,16 +253,7 @@ class StrikeExpert:
                 v = min(v_max, math.sqrt(2.0 * mu * layout.GRAVITY * slide / max(float(k), 0.05)))
             self.phase[i], self.direction[i], self.speed[i], self.travel[i] = STRIKE, a, v, travel
             self.start[i], self.done[i], self.steps[i] = pusher, 0.0, 0
-            self.record[i] = {
-                "mu": mu,
-                "e": e,
-                "mass": m,
-                "com_along": along,
-                "com_across": across,
-                "v": v,
-                "carry": carry,
-                "direction": a.copy(),
-            }
+            self.record[i] = strike_record(mu, e, m, along, across, v, carry, a)
         if self.phase[i] == STRIKE:
             v = self.speed[i]
             done = float((pusher - self.start[i]) @ self.direction[i])
@@ -506,6 +512,28 @@ class EdgeStrikeExpert:
         """Pusher x where a strike at v [m/s] has its command stopped, about [m]."""
         return self.release_x - stopping_distance(v) - 0.5 * v * self.dt
 
+    def carry(self, v, pusher, direction):
+        """How far [m] the pusher carries the box along `direction` before a strike at v [m/s]
+        has its command stopped, about."""
+        return max((self._stop_x(v) - pusher[0]) / max(direction[0], 0.3), 0.0)
+
+    def strike_speed(self, i, box, pusher, goal, direction, features):
+        """-> (v [m/s], carry [m]) of environment i's strike along `direction` (a unit vector):
+        the speed that slides the box EDGE_AIM_SHORT short of `goal` by the slide model (the
+        release point and k depend on v: fixed-point iteration). `features`: (mu_d,
+        restitution, mass, CoM along, CoM across) of slide_features."""
+        mu, e, m, along, across = features
+        v = 0.3
+        for _ in range(6):
+            carry = self.carry(v, pusher, direction)
+            slide = max(float((goal - box) @ direction) - carry - EDGE_AIM_SHORT, 0.0)
+            k = self.model.factor(slide_features(mu, e, m, along, across, v, carry)) * self.speed_scale[i]
+            v = min(
+                self.max_speed,
+                max(EDGE_MIN_SPEED, math.sqrt(2.0 * mu * layout.GRAVITY * slide / max(float(k), 0.05))),
+            )
+        return v, carry
+
     def _one(self, i, obs, props, goal):
         box, yaw, pusher = obs[0:2], obs[2], obs[3:5]
         com = np.array([props[self._idx["com_x"]], props[self._idx["com_y"]]])
@@ -518,26 +546,9 @@ class EdgeStrikeExpert:
             wcom = _rot(yaw) @ com
             along, across = float(wcom @ a), float(wcom @ n)
             mu, e, m = (props[self._idx[k]] for k in ("dynamic_friction", "restitution", "mass"))
-            v = 0.3
-            for _ in range(6):  # the release point and k depend on v: fixed-point iteration
-                carry = max((self._stop_x(v) - pusher[0]) / max(a[0], 0.3), 0.0)
-                slide = max(float((goal - box) @ a) - carry - EDGE_AIM_SHORT, 0.0)
-                k = self.model.factor(slide_features(mu, e, m, along, across, v, carry)) * self.speed_scale[i]
-                v = min(
-                    self.max_speed,
-                    max(EDGE_MIN_SPEED, math.sqrt(2.0 * mu * layout.GRAVITY * slide / max(float(k), 0.05))),
-                )
+            v, carry = self.strike_speed(i, box, pusher, goal, a, (mu, e, m, along, across))
             self.phase[i], self.direction[i], self.speed[i] = STRIKE, a, v
-            self.record[i] = {
-                "mu": mu,
-                "e": e,
-                "mass": m,
-                "com_along": along,
-                "com_across": across,
-                "v": v,
-                "carry": carry,
-                "direction": a.copy(),
-            }
+            self.record[i] = strike_record(mu, e, m, along, across, v, carry, a)
         if self.phase[i] == STRIKE:
             v, a = self.speed[i], self.direction[i]
             if pusher[0] + v * self.dt + stopping_distance(v) >= self.release_x:
