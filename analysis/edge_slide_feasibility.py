@@ -7,8 +7,8 @@ box", and Striking's workspace ends short of its target. Until 2026-12-22 our
 pusher carried the box to rest there (0.973 told no property, docs/EXPERIMENTS.md session 16).
 This probe measured where the workspace should end instead (session 17; its 0.60 m row needs
 the workspace of before, commit f34fd73); it ends at 0.55 m since. A scripted pusher lines up
-behind the box on the line through its CoM (as `drake_pns.envs.expert.EdgePushExpert`), pushes
-at one constant command speed v (held on that line by the expert's lateral term) and stops so
+behind the box on the line through its CoM and strikes as `drake_pns.envs.expert.EdgeStrikeExpert`
+does, at one constant command speed v of a grid instead of its slide model's, and stops so
 that it stays short of `--release-x` (its axis; the box slides on alone), in the Edge Pushing
 preset's training scene (free box on area feet, 1/168 s, the deployed arm's response, which
 caps the tip speed: models/calibration/arm_response_edge_pushing.json). Each object is tried at
@@ -41,41 +41,28 @@ MU_BINS = ((0.05, 0.1), (0.1, 0.2), (0.2, 0.3))
 
 
 def release_episode(env, obs, speed, release_x):
-    """One line-up, push at `speed` [m/s] and stop short of `release_x` [m]; -> (success,
-    failure, the box's final x [m]). The episode ends at the task's own outcome, or when the
-    pusher has stopped and the box rests."""
-    from drake_pns.envs.expert import PUSH, PUSH_LATERAL_GAIN, EdgePushExpert, _rot, stopping_distance
+    """One line-up, push at `speed` [m/s] and stop short of `release_x` [m] (EdgeStrikeExpert's
+    strike at a speed of ours instead of its slide model's); -> (success, failure, the box's
+    final x [m]). The episode ends at the task's own outcome, or when the pusher has stopped
+    and the box rests."""
+    from drake_pns.envs.expert import STOP, EdgeStrikeExpert
 
-    pset = env.property_set
-    com = np.array([env.properties[pset.index("com_x")], env.properties[pset.index("com_y")]])
-    expert = EdgePushExpert(1)
+    class FixedSpeed(EdgeStrikeExpert):
+        def strike_speed(self, i, box, pusher, goal, direction, features):
+            return speed, self.carry(speed, pusher, direction)
+
+    expert = FixedSpeed(1, release_x=release_x)
     expert.reset()
-    phase, direction, stopped_at = "line_up", None, None
-    result = None
+    stopped_at, result = None, None
     for step in range(env.horizon_steps):
-        if phase == "line_up":
-            action = expert(obs[None], env.properties[None], env.target[None])[0]
-            if expert.phase[0] == PUSH:
-                phase, direction = "push", expert.direction[0].copy()
-        if phase == "push":
-            pusher_x = float(obs[3])
-            if pusher_x + speed * env.control_dt + stopping_distance(speed) >= release_x:
-                phase, stopped_at = "stopped", step
-            else:  # along the line, held on it as the expert does (else a slow push turns the box)
-                normal = np.array([-direction[1], direction[0]])
-                lateral = float((obs[3:5] - (obs[0:2] + _rot(obs[2]) @ com)) @ normal)
-                action = (
-                    speed * direction - PUSH_LATERAL_GAIN * lateral * normal
-                ) / env.layout.max_pusher_speed
-        if phase == "stopped":
-            action = np.zeros(2)
-        result = env.step(action)
+        result = env.step(expert(obs[None], env.properties[None], env.target[None])[0])
         obs = result.obs
         if result.terminated or result.truncated:
             break
-        if phase == "stopped" and step - stopped_at > 3:
+        if expert.phase[0] == STOP:
+            stopped_at = step if stopped_at is None else stopped_at
             v = env.sim.object_velocity()
-            if np.hypot(v[0], v[1]) < 0.01:
+            if step - stopped_at > 3 and np.hypot(v[0], v[1]) < 0.01:
                 break
     return bool(result.success), bool(result.failure), float(env.sim.object_pose()[0])
 
